@@ -139,7 +139,7 @@ def breakdown(frame: SonarFrame, payload: bytes) -> dict[str, float]:
     tree = codec_internals._codec_of(SonarFrame).encode(frame, codec_internals._Blob())
     back = decode(payload, SonarFrame)
     (after,) = [d.func for d in SonarFrame.__pydantic_decorators__.model_validators.values()]
-    wire, shape, offset = body["image"]["$nd"]
+    wire, shape, offset = body[codec_internals.field_order(SonarFrame).index("image")]
     dtype = np.dtype(wire)
     return time_side_by_side(
         {
@@ -153,8 +153,8 @@ def breakdown(frame: SonarFrame, payload: bytes) -> dict[str, float]:
 
 
 BREAKDOWN = {
-    "unpack": "msgpack unpack of the body map (decode)",
-    "pack": "msgpack pack of the body map (encode)",
+    "unpack": "msgpack unpack of the body (decode)",
+    "pack": "msgpack pack of the body (encode)",
     "validator": "SonarFrame's own after-validator (schema code)",
     "view": "one array view (np.ndarray over the payload)",
     "copy": "one plain copy of the image",

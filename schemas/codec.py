@@ -3,29 +3,49 @@
 Layout (the whole payload is one valid msgpack document, so any msgpack library reads it)::
 
     [ 0x94 fixarray(4)
-      0xce u32        L = byte length of the body map that follows
-      body map        the message as a map; every numpy array replaced by {"$nd": [dtype, shape, offset]}
+      0xce u32        L = byte length of the body that follows
+      body            the message's values (layout 2, below), or a keyed map (layout 1, still read)
       0xc4 bin8       0..7 padding bytes, so that the blob's data starts 8-byte aligned
       0xc6 bin32      the blob: every array's raw C-order little-endian bytes at its offset (8-aligned) ]
 
-In Python the body map is unpacked from a slice of L bytes and each array is a read-only **view**
-into the received payload (``numpy.ndarray`` over its buffer, no copy). Another language unpacks the
-document and slices the blob. The Zenoh encoding is ``application/msgpack;<schema>/<version>``.
+**Body, layout 2** (what :func:`encode` writes): a msgpack *array* of the message's field values in
+declaration order, without names. The order is the one ``flsight schema --out DIR`` writes as
+``x-flsight-field-order`` in every object schema (the message's and each nested model's). Field 0 of every
+message is its header, itself an array ``[schema, version, stamp_ns, seq, frame_id, source]``. A nested
+model is an array of its own fields the same way (a list of models: an array of arrays); a numpy array
+field is ``[dtype, shape, offset]`` (dtype a numpy string such as ``"<f8"`` or ``"|u1"``, shape an array
+of ints, offset into the blob's data, a multiple of 8); an absent optional value is nil; ``dict`` fields
+are maps. Trailing fields that have a default may be left out (the default applies), as a missing key
+may in layout 1; more values than fields is an error.
+
+**Body, layout 1** (written before layout 2 existed; recordings made then keep replaying): a map from
+field name (the header's ``schema`` by its alias) to value, nested models as maps, numpy arrays as
+``{"$nd": [dtype, shape, offset]}``. The decoder tells the two apart by the body's type (array or map);
+:func:`encode_tree` of a plain dict still writes layout 1, which is how tests and foreign tools write
+hand-made payloads.
+
+In Python the body is unpacked from a slice of L bytes and each array is a read-only **view** into the
+received payload (``numpy.ndarray`` over its buffer, no copy). Another language unpacks the document
+and slices the blob. The Zenoh encoding is ``application/msgpack;<schema>/<version>``.
 
 Decoding validates everything (types, shapes, finiteness, schema identity and version, the key it
 arrived on) and raises one :class:`~schemas.errors.DecodeError` naming key, schema, field and reason.
 
-Two paths, one meaning. Every message class gets, once, a *compiled* encoder and decoder generated
-from its pydantic fields (:class:`_ClassCodec`): the encoder reads the model's ``__dict__`` straight
-into the body map; the decoder checks every field with the exact-type test, bounds and finiteness
-pydantic's strict mode applies, builds the array views from per-field specs, constructs the model
-without a second validation and runs the model's own ``mode="after"`` validators. It only ever
-*accepts* what pydantic accepts; whatever it does not accept at once (a wrong type, a missing field,
-an int where a float is declared, a validator that raises) goes to the *reference* path,
-``model_validate`` on the body with array views, which either converts it exactly as pydantic would or
-raises the error the :class:`DecodeError` is made of. A class whose fields use a construct the compiler
-does not know is decoded by the reference path only. ``tests/unit/test_codec_fastpath.py`` checks that
-both paths agree on every schema, valid and mutated payloads alike.
+Two paths, one meaning. Every message class gets, once, a *compiled* encoder and decoder: straight-line
+Python generated from its pydantic fields and ``exec``-ed (:class:`_ClassCodec`; its ``source`` shows
+it). The encoder reads the model's ``__dict__`` straight into the body array; the decoder unpacks the
+body array into locals, checks every field with the exact-type test, bounds and finiteness pydantic's
+strict mode applies, builds the array views, constructs the model without a second validation and runs
+the model's own ``mode="after"`` validators. It only ever *accepts* what pydantic accepts; whatever it
+does not accept at once (a wrong type, a missing value, an int where a float is declared, a validator
+that raises, any layout-1 body) goes to the *reference* path: the body turned into layout 1's keyed
+tree by the class's field order (:func:`_keyed`), array views by the generic walk, then pydantic's
+``model_validate``, which either converts it exactly as pydantic would or raises the error the
+:class:`DecodeError` is made of. A class whose fields use a construct the compiler does not know is
+encoded by the generic walk and decoded by the reference path only.
+``tests/unit/test_codec_fastpath.py`` checks that both paths agree on every schema, valid and mutated
+payloads alike; ``tests/unit/test_codec_layouts.py`` that layout-1 payloads written by the old code
+still decode.
 """
 
 from __future__ import annotations
@@ -35,7 +55,6 @@ import struct
 import threading
 import types
 import typing
-from collections.abc import Callable
 from typing import Any, TypeVar
 
 import annotated_types as at
@@ -43,7 +62,7 @@ import msgpack
 import numpy as np
 from pydantic import BaseModel, PlainSerializer, PlainValidator, ValidationError, WithJsonSchema
 
-from .base import Message, _ArraySpec
+from .base import Header, Message, _ArraySpec
 from .errors import DecodeError
 
 __all__ = [
@@ -54,6 +73,7 @@ __all__ = [
     "decode_any",
     "encoding_of",
     "parse_encoding",
+    "field_order",
     "MSGPACK",
 ]
 
@@ -77,6 +97,68 @@ def parse_encoding(encoding: str) -> tuple[str, int] | None:
         return name, int(version)
     except ValueError:
         return None
+
+
+# ------------------------------------------------------------------------------------------ fields
+
+
+def _wire_fields(cls: type[BaseModel]) -> list[tuple[str, Any]]:
+    """``(wire name, annotation)`` of every field of ``cls`` in declaration order: layout 2's order."""
+    return [(fi.alias or name, fi.annotation) for name, fi in cls.model_fields.items()]
+
+
+def field_order(cls: type[BaseModel]) -> list[str]:
+    """The wire names of ``cls``'s fields in the order layout 2 writes their values."""
+    return [wire for wire, _ in _wire_fields(cls)]
+
+
+def _unwrap(tp: Any, metadata: list[Any]) -> tuple[Any, list[Any]]:
+    """``Annotated[T, *m]`` -> ``(T, metadata + m)``."""
+    while typing.get_origin(tp) is typing.Annotated:
+        metadata = [*metadata, *tp.__metadata__]
+        tp = tp.__origin__
+    return tp, metadata
+
+
+def _optional_of(tp: Any) -> Any:
+    """``X`` for ``X | None``, else None."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        rest = [a for a in args if a is not type(None)]
+        if len(rest) == 1 and len(args) == 2:
+            return rest[0]
+    return None
+
+
+def _is_model(tp: Any) -> bool:
+    return isinstance(tp, type) and issubclass(tp, BaseModel)
+
+
+def nested_models(cls: type[BaseModel]) -> list[type[BaseModel]]:
+    """``cls`` and every model class its fields contain (optional, in lists, in dicts), each once."""
+    seen: list[type[BaseModel]] = []
+
+    def visit(tp: Any) -> None:
+        tp, _ = _unwrap(tp, [])
+        if _is_model(tp):
+            if tp not in seen:
+                seen.append(tp)
+                for _, sub in _wire_fields(tp):
+                    visit(sub)
+            return
+        for arg in typing.get_args(tp):
+            visit(arg)
+
+    visit(cls)
+    return seen
+
+
+# the header's positions in layout 2 (field 0 of every message)
+_HEADER_WIRES = tuple(field_order(Header))
+_H_SCHEMA, _H_VERSION = _HEADER_WIRES.index("schema"), _HEADER_WIRES.index("version")
+_H_STAMP, _H_SEQ = _HEADER_WIRES.index("stamp_ns"), _HEADER_WIRES.index("seq")
+assert next(iter(Message.model_fields)) == "header"
+_N_HEADER = len(_HEADER_WIRES)
 
 
 # ------------------------------------------------------------------------------------------ framing
@@ -103,12 +185,12 @@ class _Blob:
         self.parts: list[Any] = []
         self.size = 0
 
-    def add(self, arr: np.ndarray) -> dict[str, list[Any]]:
-        """Append ``arr`` as it is and return its descriptor: only for a dtype of :data:`_WIRE_OF`.
+    def add(self, arr: np.ndarray) -> list[Any]:
+        """Append ``arr`` as it is and return its descriptor ``[dtype, shape, offset]``.
 
-        The array itself goes into ``parts`` (``bytes.join`` reads its buffer: the one copy); one that is
-        not C-contiguous makes the join raise ``TypeError``, and :func:`encode` then takes the generic
-        path, whose :meth:`add_any` converts it.
+        Only for a dtype of :data:`_WIRE_OF`, else :meth:`add_any`. The array itself goes into ``parts``
+        (``bytes.join`` reads its buffer: the one copy); one that is not C-contiguous makes the join raise
+        ``TypeError``, and :func:`encode` then takes the generic path, whose :meth:`add_any` converts it.
         """
         wire = _WIRE_OF.get(arr.dtype)
         if wire is None:
@@ -120,9 +202,9 @@ class _Blob:
         if tail:
             self.parts.append(_ZEROS[tail])
         self.size = start + nbytes + tail
-        return {_ND: [wire, arr.shape, start]}
+        return [wire, arr.shape, start]
 
-    def add_any(self, arr: np.ndarray) -> dict[str, list[Any]]:
+    def add_any(self, arr: np.ndarray) -> list[Any]:
         """Append any array, converted to little-endian C order first if it is not."""
         if arr.dtype.byteorder == ">" or (arr.dtype.byteorder == "=" and not _LITTLE):
             arr = arr.astype(arr.dtype.newbyteorder("<"))
@@ -135,11 +217,11 @@ class _Blob:
         if tail:
             self.parts.append(_ZEROS[tail])
         self.size = start + nbytes + tail
-        return {_ND: [arr.dtype.newbyteorder("<").str, list(arr.shape), start]}
+        return [arr.dtype.newbyteorder("<").str, list(arr.shape), start]
 
 
 def _frame(body: bytes, blob: _Blob) -> bytes:
-    """The whole payload around a packed body map and the array section: one copy of every array."""
+    """The whole payload around a packed body and the array section: one copy of every array."""
     n_body = len(body)
     pad = -(6 + n_body + 2 + 5) & 7  # so that the blob's data starts 8-byte aligned
     return b"".join(
@@ -159,64 +241,95 @@ _THREAD = threading.local()
 
 def _pack(tree: Any) -> bytes:
     """``msgpack.packb`` with one reusable Packer per thread (building a Packer costs as much as packing)."""
-    packer = getattr(_THREAD, "packer", None)
-    if packer is None:
-        packer = _THREAD.packer = msgpack.Packer(use_bin_type=True, default=_pack_default)
-    return packer.pack(tree)
+    try:
+        return _THREAD.packer.pack(tree)
+    except AttributeError:
+        _THREAD.packer = msgpack.Packer(use_bin_type=True, default=_pack_default)
+        return _THREAD.packer.pack(tree)
 
 
 # ------------------------------------------------------------------------------------------ encode
 
 
-# Exact types that _to_plain returns unchanged. Checked first (and inlined in the loops) because
-# isinstance(value, BaseModel) goes through ABCMeta and dominated the encode of scalar-heavy messages.
+# Exact types that the walks return unchanged. Checked first because isinstance(value, BaseModel) goes
+# through ABCMeta and dominated the encode of scalar-heavy messages.
 _SCALARS = frozenset((int, float, str, bool, bytes, type(None)))
 
 
-def _to_plain(value: Any, blob: _Blob) -> Any:
-    """Replace arrays by descriptors, models by dicts (recursively); collect the arrays in ``blob``."""
+def _to_plain(value: Any, blob: _Blob, positional: bool) -> Any:
+    """Replace arrays by descriptors and models by their values (an array in field order if
+    ``positional``, layout 2, else a keyed map, layout 1), recursively; collect the arrays in ``blob``."""
     if type(value) in _SCALARS:
         return value
     if isinstance(value, np.ndarray):
-        return blob.add_any(value)
+        desc = blob.add_any(value)
+        return desc if positional else {_ND: desc}
     if isinstance(value, BaseModel):
-        return {k: v if type(v) in _SCALARS else _to_plain(v, blob) for k, v in _fields(value).items()}
+        d = value.__dict__
+        if positional:
+            return [_to_plain(d[name], blob, True) for name in type(value).model_fields]
+        return {
+            (fi.alias or name): _to_plain(d[name], blob, False)
+            for name, fi in type(value).model_fields.items()
+        }
     if isinstance(value, (list, tuple)):
-        return [_to_plain(v, blob) for v in value]
+        return [_to_plain(v, blob, positional) for v in value]
     if isinstance(value, dict):
-        return {k: _to_plain(v, blob) for k, v in value.items()}
+        return {k: _to_plain(v, blob, positional) for k, v in value.items()}
     if isinstance(value, np.generic):
         return value.item()
     return value
 
 
-def _fields(model: BaseModel) -> dict[str, Any]:
-    d = model.__dict__
-    if "schema_name" in d:  # the header's alias
-        d = dict(d)
-        d["schema"] = d.pop("schema_name")
-    return d
+def _check_stamp(stamp_ns: int | None, seq: int | None) -> None:
+    for name, value in (("stamp_ns", stamp_ns), ("seq", seq)):
+        if value is not None and (type(value) is not int or value < 0):
+            raise ValueError(f"{name} must be an int >= 0, not {value!r}")
 
 
-def encode(message: Message) -> bytes:
-    """Serialise a message (its arrays are copied once, into the payload)."""
-    codec = _codec_of(type(message))
+def _restamp(header: list[Any], stamp_ns: int | None, seq: int | None) -> None:
+    """Write ``stamp_ns`` and ``seq`` (checked) into an encoded (layout 2) header in place."""
+    if stamp_ns is not None:
+        header[_H_STAMP] = stamp_ns
+    if seq is not None:
+        header[_H_SEQ] = seq
+
+
+def encode(message: Message, *, stamp_ns: int | None = None, seq: int | None = None) -> bytes:
+    """Serialise a message in layout 2 (its arrays are copied once, into the payload).
+
+    ``stamp_ns`` and ``seq``, when given, are written into the payload's header in place of the message's
+    own, without building a new model: what a publisher that sends one template again and again with
+    fresh stamps does (the message itself is unchanged). ``ValueError`` if either is not an int >= 0.
+    """
+    restamp = stamp_ns is not None or seq is not None
+    if restamp:
+        _check_stamp(stamp_ns, seq)
+    codec = _CODECS.get(type(message)) or _codec_of(type(message))
     if codec is not None:
         blob = _Blob()
         try:
-            return _frame(_pack(codec.encode(message, blob)), blob)
+            body = codec.encode(message, blob)
+            if restamp:
+                _restamp(body[0], stamp_ns, seq)
+            return _frame(_pack(body), blob)
         except Exception:  # a strided array, a model built with model_construct: the generic walk
             pass
-    return encode_tree(message)
+    blob = _Blob()
+    body = _to_plain(message, blob, True)
+    if restamp:
+        _restamp(body[0], stamp_ns, seq)
+    return _frame(msgpack.packb(body, use_bin_type=True), blob)
 
 
 def encode_tree(tree: Message | dict[str, Any]) -> bytes:
-    """Serialise a message or a plain tree of dicts, lists, scalars and arrays, *without validation*.
+    """Serialise a message (layout 2) or a plain tree of dicts, lists, scalars and arrays (layout 1),
+    *without validation*, by the generic walk.
 
     :func:`encode` is the normal path; a plain tree is how tests and foreign tools write payloads.
     """
     blob = _Blob()
-    body = msgpack.packb(_to_plain(tree, blob), use_bin_type=True)
+    body = msgpack.packb(_to_plain(tree, blob, isinstance(tree, BaseModel)), use_bin_type=True)
     return _frame(body, blob)
 
 
@@ -243,7 +356,7 @@ def _split(payload: bytes | bytearray | memoryview) -> tuple[Any, Any, int, int]
     end = 6 + n_body
     if end + 2 > size:
         raise ValueError(f"truncated: body of {n_body} bytes, payload of {size}")
-    body = msgpack.unpackb(buf[6:end], raw=False, strict_map_key=True, use_list=True)
+    body = _unpackb(buf[6:end])  # msgpack's defaults: str keys only, arrays as lists, str as str
     if buf[end] != 0xC4:
         raise ValueError("missing padding marker")
     pad = buf[end + 1]
@@ -257,7 +370,10 @@ def _split(payload: bytes | bytearray | memoryview) -> tuple[Any, Any, int, int]
     return body, buf, start, blob_len
 
 
-# ------------------------------------------------------------------------------------------ decode
+_unpackb = msgpack.unpackb
+
+
+# ------------------------------------------------------------------------------------------ reference
 
 
 _WIRE_DTYPES = {
@@ -298,6 +414,39 @@ def _views(value: Any, blob: memoryview) -> Any:
     return value
 
 
+class _LayoutError(Exception):
+    """A layout-2 body that does not have the class's shape: ``(reason, detail, field)``."""
+
+
+def _keyed(value: Any, tp: Any, path: tuple[Any, ...]) -> Any:
+    """Layout 2 -> layout 1, by the declared type ``tp`` of ``value``: models become keyed maps, array
+    descriptors ``{"$nd": ...}``; everything else is left for pydantic to judge."""
+    tp, _ = _unwrap(tp, [])
+    inner = _optional_of(tp)
+    if inner is not None:
+        return None if value is None else _keyed(value, inner, path)
+    where = ".".join(str(p) for p in path) or None
+    if tp is np.ndarray:
+        if type(value) is dict:
+            raise _LayoutError("wrong_type", "an array is [dtype, shape, offset] in layout 2", where)
+        return {_ND: value} if type(value) is list else value
+    if _is_model(tp):
+        if type(value) is not list:
+            raise _LayoutError("wrong_type", f"a {tp.__name__} is an array of its values in layout 2", where)
+        fields = _wire_fields(tp)
+        if len(value) > len(fields):
+            raise _LayoutError(
+                "unknown_field", f"{len(value)} values, {tp.__name__} has {len(fields)} fields", where
+            )
+        return {wire: _keyed(v, sub, (*path, wire)) for (wire, sub), v in zip(fields, value, strict=False)}
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is list and len(args) == 1 and type(value) is list:
+        return [_keyed(v, args[0], (*path, i)) for i, v in enumerate(value)]
+    if origin is dict and len(args) == 2 and type(value) is dict:
+        return {k: _keyed(v, args[1], (*path, k)) for k, v in value.items()}
+    return value
+
+
 _REASONS = {
     "finite_number": "not_finite",
     "missing": "missing_field",
@@ -319,15 +468,29 @@ def _reason(err: dict[str, Any]) -> str:
     return "invalid_value"
 
 
+def _header_values(body: Any) -> Any:
+    """The header of a body of either layout: a list (layout 2), a map (layout 1), or None."""
+    if type(body) is list:
+        return body[0] if body and type(body[0]) is list else None
+    if type(body) is dict:
+        header = body.get("header")
+        return header if type(header) is dict else None
+    return None
+
+
 def _check_header(body: Any, cls: type[Message], key: str | None) -> None:
     """Schema identity and version first: they decide which errors the rest can have."""
     schema = cls.SCHEMA
-    if type(body) is not dict:
-        raise DecodeError("malformed", "body is not a map", key=key, schema=schema)
-    header = body.get("header")
-    if type(header) is not dict:
+    if type(body) is not dict and type(body) is not list:
+        raise DecodeError("malformed", "body is neither an array nor a map", key=key, schema=schema)
+    header = _header_values(body)
+    if header is None:
         raise DecodeError("missing_field", "no header", key=key, schema=schema, field="header")
-    claimed, version = header.get("schema"), header.get("version")
+    if type(header) is list:
+        claimed = header[_H_SCHEMA] if len(header) > _H_SCHEMA else None
+        version = header[_H_VERSION] if len(header) > _H_VERSION else None
+    else:
+        claimed, version = header.get("schema"), header.get("version")
     if claimed != schema:
         raise DecodeError(
             "wrong_schema", f"payload is {claimed!r}", key=key, schema=schema, field="header.schema"
@@ -356,10 +519,16 @@ def _check_header(body: Any, cls: type[Message], key: str | None) -> None:
 
 
 def _decode_reference(body: Any, buf: Any, start: int, cls: type[M], key: str | None) -> M:
-    """The reference path: array views by the generic walk, then pydantic's ``model_validate``."""
+    """The reference path: layout 2 keyed by field order, array views by the generic walk, then
+    pydantic's ``model_validate``."""
     schema = cls.SCHEMA
     try:
-        data = _views(body, memoryview(buf)[start:])
+        tree = _keyed(body, cls, ()) if type(body) is list else body
+    except _LayoutError as exc:
+        reason, detail, field = exc.args
+        raise DecodeError(reason, detail, key=key, schema=schema, field=field) from None
+    try:
+        data = _views(tree, memoryview(buf)[start:])
     except (ValueError, TypeError) as exc:
         raise DecodeError("malformed", str(exc), key=key, schema=schema) from None
     try:
@@ -372,14 +541,29 @@ def _decode_reference(body: Any, buf: Any, start: int, cls: type[M], key: str | 
         raise DecodeError("invalid_value", str(exc), key=key, schema=schema) from None
 
 
+# ------------------------------------------------------------------------------------------ decode
+
+
 def _decode_split(body: Any, buf: Any, start: int, size: int, cls: type[M], key: str | None) -> M:
-    _check_header(body, cls, key)
-    codec = _codec_of(cls)
-    if codec is not None:
-        try:
-            return codec.decode(body, buf, start, size)
-        except Exception:  # not accepted at once: the reference path converts it or names the error
-            pass
+    if type(body) is list:
+        header = body[0] if body else None
+        # the common case in one test; anything else gets _check_header's named error
+        if not (
+            type(header) is list
+            and len(header) == _N_HEADER
+            and header[_H_SCHEMA] == cls.SCHEMA
+            and header[_H_VERSION] == cls.VERSION
+            and type(header[_H_VERSION]) is int
+        ):
+            _check_header(body, cls, key)
+        codec = _CODECS.get(cls) or _codec_of(cls)
+        if codec is not None:
+            try:
+                return codec.decode(body, buf, start, size)
+            except Exception:  # not accepted at once: the reference path converts it or names the error
+                pass
+    else:
+        _check_header(body, cls, key)
     return _decode_reference(body, buf, start, cls, key)
 
 
@@ -397,13 +581,13 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M], key: str | Non
 
 
 def header_of(payload: bytes | bytearray | memoryview) -> dict[str, Any] | None:
-    """The raw header map of a payload, unvalidated (recorders read ``stamp_ns``); None if unreadable."""
+    """The raw header of a payload as a map by wire name (``schema``, ``version``, ``stamp_ns``...),
+    unvalidated (recorders read ``stamp_ns``); None if unreadable."""
     try:
-        body = _split(payload)[0]
+        header = _header_values(_split(payload)[0])
     except Exception:
         return None
-    header = body.get("header") if isinstance(body, dict) else None
-    return header if isinstance(header, dict) else None
+    return dict(zip(_HEADER_WIRES, header, strict=False)) if type(header) is list else header
 
 
 def decode_any(payload: bytes | bytearray | memoryview, key: str | None = None) -> Message:
@@ -412,7 +596,8 @@ def decode_any(payload: bytes | bytearray | memoryview, key: str | None = None) 
 
     try:
         body, buf, start, size = _split(payload)
-        claimed = body["header"]["schema"]
+        header = _header_values(body)
+        claimed = header[_H_SCHEMA] if type(header) is list else header["schema"]
         cls = MESSAGES.get(claimed)
     except Exception as exc:
         raise DecodeError("malformed", f"cannot read the header: {exc}", key=key) from None
@@ -448,46 +633,7 @@ _NEUTRAL_CONFIG = {
 _BOUNDS = {at.Gt: ("gt", ">"), at.Ge: ("ge", ">="), at.Lt: ("lt", "<"), at.Le: ("le", "<=")}
 
 
-def _array_decoder(spec: _ArraySpec) -> Callable[[Any, Any, int, int], np.ndarray]:
-    """The decoder of one array field: descriptor checks, then a read-only view into the payload."""
-    allowed = {
-        dt.str: (dt, dt.itemsize, spec.finite and dt.kind == "f") for dt in spec.dtypes if dt in _WIRE_OF
-    }
-    ndim = spec.ndim
-    fixed = tuple((i, n) for i, n in enumerate(spec.shape or ()) if n is not None)
-    ndarray, vdot, isfinite = np.ndarray, np.vdot, math.isfinite
-
-    def view(value: Any, buf: Any, start: int, size: int) -> np.ndarray:
-        desc = value[_ND]
-        if len(value) != 1 or type(desc) is not list or len(desc) != 3:
-            raise _Reject
-        wire, shape, offset = desc
-        dtype, itemsize, check_finite = allowed[wire]
-        if type(shape) is not list or type(offset) is not int or offset < 0 or offset & 7:
-            raise _Reject
-        if (len(shape) != ndim) if ndim is not None else (len(shape) > 8):
-            raise _Reject
-        count = 1
-        for n in shape:
-            if type(n) is not int or n < 0:
-                raise _Reject
-            count *= n
-        for i, n in fixed:
-            if shape[i] != n:
-                raise _Reject
-        if offset + count * itemsize > size:
-            raise _Reject
-        arr = ndarray(shape, dtype, buf, start + offset)
-        # the sum of squares is finite only if every element is (NaN and inf propagate, no inf - inf);
-        # one that overflows (|x| > 1e154 in f8) goes to the reference path, which checks elementwise
-        if check_finite and count and not isfinite(vdot(arr, arr)):
-            raise _Reject
-        return arr
-
-    return view
-
-
-def _slot_setter(name: str) -> Callable[[Any, Any], None]:
+def _slot_setter(name: str) -> Any:
     """The setter of one of BaseModel's slots (``__dict__``, ``__pydantic_fields_set__``...), as pydantic
     itself sets them when it builds a model; the descriptor's own ``__set__`` is a little cheaper than
     ``object.__setattr__``."""
@@ -506,9 +652,9 @@ _SLOT_SETTERS = {
 
 
 class _ClassCodec:
-    """The compiled encoder and decoder of one model class, generated once from its pydantic fields.
+    """The compiled encoder and decoder of one model class (layout 2), generated once from its fields.
 
-    ``encode(model, blob)`` returns the body map (arrays added to ``blob``); ``decode(body, buffer,
+    ``encode(model, blob)`` returns the body array (arrays added to ``blob``); ``decode(body, buffer,
     blob_start, blob_length)`` returns the model or raises (the caller then asks the reference path).
     ``source`` is the generated Python, for a reader who wants to see what runs.
     """
@@ -530,6 +676,9 @@ class _ClassCodec:
             after.append(dec.func)
         if cls.__pydantic_decorators__.root_validators or cls.__pydantic_decorators__.validators:
             raise _Unsupported(f"{cls.__name__}: v1 validators")
+        for fi in cls.model_fields.values():
+            if fi.validation_alias is not None and fi.validation_alias != fi.alias:
+                raise _Unsupported(f"{cls.__name__}: validation alias {fi.validation_alias!r}")
         self.finite_floats = config.get("allow_inf_nan") is False
         self.ns: dict[str, Any] = {
             "_reject": _reject,
@@ -544,24 +693,20 @@ class _ClassCodec:
         }
         self._n = 0
         names = list(cls.model_fields)
-        wires = [fi.alias or name for name, fi in cls.model_fields.items()]
-        for fi in cls.model_fields.values():
-            if fi.validation_alias is not None and fi.validation_alias != fi.alias:
-                raise _Unsupported(f"{cls.__name__}: validation alias {fi.validation_alias!r}")
-        self.ns["_KEYS"] = frozenset(wires)
         self.ns["_NAMES"] = frozenset(names)
-        dec_lines = ["def decode(b, buf, start, size):", "    if b.keys() != _KEYS:", "        raise _Reject"]
+        values = [f"a{i}" for i in range(len(names))]
+        dec_lines = [
+            "def decode(b, buf, start, size):",
+            f"    if type(b) is not list or len(b) != {len(names)}:",
+            "        raise _Reject",
+            f"    {', '.join(values)}, = b",
+        ]
         enc_items = []
-        for name, wire in zip(names, wires, strict=True):
+        for i, name in enumerate(names):
             fi = cls.model_fields[name]
-            dec_lines.append(f"    v = b[{wire!r}]")
-            spec = self._array_spec(fi.annotation, fi.metadata)
-            if spec is not None and spec.ndim:
-                dec_lines += self._array_lines(spec, "v", f"f_{name}")
-            else:
-                dec_lines.append(f"    f_{name} = {self._check(fi.annotation, fi.metadata, 'v')}")
-            enc_items.append(f"{wire!r}: {self._plain(fi.annotation, fi.metadata, f'd[{name!r}]')}")
-        fields = ", ".join(f"{n!r}: f_{n}" for n in names)
+            dec_lines += self._field_lines(fi.annotation, fi.metadata, f"a{i}", f"f{i}", "    ")
+            enc_items.append(self._plain(fi.annotation, fi.metadata, f"d[{name!r}]"))
+        fields = ", ".join(f"{n!r}: f{i}" for i, n in enumerate(names))
         dec_lines += [
             "    m = _new(_cls)",
             f"    _set_dict(m, {{{fields}}})",
@@ -573,22 +718,45 @@ class _ClassCodec:
             self.ns[f"_after{i}"] = func
             dec_lines += [f"    if _after{i}(m) is not m:", "        raise _Reject"]
         dec_lines.append("    return m")
-        enc_lines = ["def encode(m, blob):", "    d = m.__dict__", f"    return {{{', '.join(enc_items)}}}"]
+        enc_lines = ["def encode(m, blob):", "    d = m.__dict__", f"    return [{', '.join(enc_items)}]"]
         self.source = "\n".join(dec_lines) + "\n\n\n" + "\n".join(enc_lines) + "\n"
         exec(compile(self.source, f"<flsight codec of {cls.__qualname__}>", "exec"), self.ns)
-        self.decode: Callable[[Any, Any, int, int], Any] = self.ns["decode"]
-        self.encode: Callable[[Any, _Blob], dict[str, Any]] = self.ns["encode"]
+        self.decode: Any = self.ns["decode"]
+        self.encode: Any = self.ns["encode"]
 
-    def _array_spec(self, tp: Any, metadata: list[Any]) -> _ArraySpec | None:
-        """The spec of a field declared ``NdArray(...)`` (not optional), else None."""
-        tp, metadata = self._unwrap(tp, metadata)
+    def _field_lines(self, tp: Any, metadata: list[Any], v: str, target: str, ind: str) -> list[str]:
+        """Statements that check the wire value ``v`` of one field and bind ``target`` to its value."""
+        tp, metadata = _unwrap(tp, metadata)
+        spec = self._array_spec(tp, metadata)
+        if spec is not None:
+            return self._array_lines(spec, v, target, ind)
+        inner = _optional_of(tp)
+        if inner is not None:
+            inner_tp, inner_meta = _unwrap(inner, metadata)
+            spec = self._array_spec(inner_tp, inner_meta)
+            if spec is not None:
+                return [
+                    f"{ind}if {v} is None:",
+                    f"{ind}    {target} = None",
+                    f"{ind}else:",
+                    *self._array_lines(spec, v, target, ind + "    "),
+                ]
+        return [f"{ind}{target} = {self._check(tp, metadata, v)}"]
+
+    @staticmethod
+    def _array_spec(tp: Any, metadata: list[Any]) -> _ArraySpec | None:
+        """The spec of a field declared ``NdArray(...)`` with a fixed number of dimensions, else None."""
         specs = [m.func for m in metadata if isinstance(m, PlainValidator) and isinstance(m.func, _ArraySpec)]
         others = [m for m in metadata if not isinstance(m, (PlainValidator, PlainSerializer, WithJsonSchema))]
-        return specs[0] if tp is np.ndarray and len(specs) == 1 and not others else None
+        if tp is np.ndarray and len(specs) == 1 and not others and specs[0].ndim:
+            return specs[0]
+        if tp is np.ndarray:
+            raise _Unsupported(f"array field {metadata}")
+        return None
 
-    def _array_lines(self, spec: _ArraySpec, v: str, target: str) -> list[str]:
-        """Statements that check the descriptor ``v`` of an array with a fixed number of dimensions and
-        bind ``target`` to its read-only view (what :func:`_array_decoder` does, unrolled per dimension)."""
+    def _array_lines(self, spec: _ArraySpec, v: str, target: str, ind: str) -> list[str]:
+        """Statements that check the descriptor ``v`` (``[dtype, shape, offset]``) of an array and bind
+        ``target`` to its read-only view into the payload."""
         allowed = {
             dt.str: (dt, dt.itemsize, spec.finite and dt.kind == "f") for dt in spec.dtypes if dt in _WIRE_OF
         }
@@ -600,27 +768,27 @@ class _ClassCodec:
             )
         count = " * ".join(dims)
         lines = [
-            f"    d = {v}['$nd']",
-            f"    if len({v}) != 1 or type(d) is not list or len(d) != 3:",
-            "        raise _Reject",
-            "    w, s, o = d",
-            f"    dt, itemsize, finite = {self._const(allowed)}[w]",
-            f"    if type(s) is not list or len(s) != {spec.ndim} or type(o) is not int or o < 0 or o & 7:",
-            "        raise _Reject",
-            f"    {', '.join(dims)}, = s",
-            f"    if {' or '.join(bad)}:",
-            "        raise _Reject",
-            f"    if o + {count} * itemsize > size:",
-            "        raise _Reject",
-            f"    {target} = _ndarray(s, dt, buf, start + o)",
+            f"if type({v}) is not list or len({v}) != 3:",
+            "    raise _Reject",
+            f"w, s, o = {v}",
+            f"dt, itemsize, finite = {self._const(allowed)}[w]",
+            f"if type(s) is not list or len(s) != {spec.ndim} or type(o) is not int or o < 0 or o & 7:",
+            "    raise _Reject",
+            f"{', '.join(dims)}, = s",
+            f"if {' or '.join(bad)}:",
+            "    raise _Reject",
+            f"if o + {count} * itemsize > size:",
+            "    raise _Reject",
+            f"{target} = _ndarray(s, dt, buf, start + o)",
         ]
         if any(finite for _, _, finite in allowed.values()):
-            # a sum of squares is finite only if every element is: see _array_decoder
+            # the sum of squares is finite only if every element is (NaN and inf propagate, no inf - inf);
+            # one that overflows (|x| > 1e154 in f8) goes to the reference path, which checks elementwise
             lines += [
-                f"    if finite and {count} and not _isfinite(_vdot({target}, {target})):",
-                "        raise _Reject",
+                f"if finite and {count} and not _isfinite(_vdot({target}, {target})):",
+                "    raise _Reject",
             ]
-        return lines
+        return [ind + line for line in lines]
 
     def _const(self, value: Any) -> str:
         """A name in the generated code's namespace bound to ``value``."""
@@ -633,31 +801,17 @@ class _ClassCodec:
         self._n += 1
         return f"x{self._n}"
 
-    @staticmethod
-    def _unwrap(tp: Any, metadata: list[Any]) -> tuple[Any, list[Any]]:
-        """``Annotated[T, *m]`` -> ``(T, metadata + m)``."""
-        while typing.get_origin(tp) is typing.Annotated:
-            metadata = [*metadata, *tp.__metadata__]
-            tp = tp.__origin__
-        return tp, metadata
-
     def _check(self, tp: Any, metadata: list[Any], v: str) -> str:
         """A Python expression that evaluates to the validated value of name ``v``, or raises."""
-        tp, metadata = self._unwrap(tp, metadata)
+        tp, metadata = _unwrap(tp, metadata)
         origin, args = typing.get_origin(tp), typing.get_args(tp)
         if origin in (typing.Union, types.UnionType):
-            rest = [a for a in args if a is not type(None)]
-            if len(rest) != 1 or len(args) != 2:
+            inner = _optional_of(tp)
+            if inner is None:
                 raise _Unsupported(f"union {tp}")
-            return f"(None if {v} is None else {self._check(rest[0], metadata, v)})"
-        validators = [m for m in metadata if isinstance(m, PlainValidator)]
-        others = [m for m in metadata if not isinstance(m, (PlainValidator, PlainSerializer, WithJsonSchema))]
-        if validators:
-            if tp is not np.ndarray or len(validators) != 1 or not isinstance(validators[0].func, _ArraySpec):
-                raise _Unsupported(f"validator on {tp}")
-            if others:
-                raise _Unsupported(f"constraints on an array: {others}")
-            return f"{self._const(_array_decoder(validators[0].func))}({v}, buf, start, size)"
+            return f"(None if {v} is None else {self._check(inner, metadata, v)})"
+        if any(isinstance(m, PlainValidator) for m in metadata):
+            raise _Unsupported(f"validator on {tp}")  # arrays are statements (_field_lines), not here
         if origin is typing.Literal:
             if not args or not all(type(a) is str for a in args) or metadata:
                 raise _Unsupported(f"literal {tp}")
@@ -677,7 +831,7 @@ class _ClassCodec:
                 f"({{{k}: {item} for {k}, {x} in {v}.items() if type({k}) is str or _reject()}}"
                 f" if type({v}) is dict else _reject())"
             )
-        if isinstance(tp, type) and issubclass(tp, BaseModel):
+        if _is_model(tp):
             if metadata:
                 raise _Unsupported(f"constraints on a model: {metadata}")
             sub = _codec_of(tp)
@@ -710,14 +864,16 @@ class _ClassCodec:
         return " and ".join(terms)
 
     def _plain(self, tp: Any, metadata: list[Any], v: str) -> str:
-        """A Python expression that turns the field value ``v`` (validated) into its body-map value."""
-        tp, metadata = self._unwrap(tp, metadata)
+        """A Python expression that turns the field value ``v`` (validated) into its body value."""
+        tp, metadata = _unwrap(tp, metadata)
         origin, args = typing.get_origin(tp), typing.get_args(tp)
         if origin in (typing.Union, types.UnionType):
-            rest = [a for a in args if a is not type(None)]
+            inner = _optional_of(tp)
+            if inner is None:
+                raise _Unsupported(f"union {tp}")
             x = self._var()
-            inner = self._plain(rest[0], metadata, x)
-            return v if inner == x else f"(None if ({x} := {v}) is None else {inner})"
+            item = self._plain(inner, metadata, x)
+            return v if item == x else f"(None if ({x} := {v}) is None else {item})"
         if tp is np.ndarray:
             return f"blob.add({v})"
         if origin is list:
@@ -729,7 +885,7 @@ class _ClassCodec:
             if self._plain(args[1], [], x) != x:
                 raise _Unsupported(f"dict of {args[1]}")
             return v
-        if isinstance(tp, type) and issubclass(tp, BaseModel):
+        if _is_model(tp):
             sub = _codec_of(tp)
             if sub is None:
                 raise _Unsupported(f"model {tp.__name__}")

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from .base import Message
+from .codec import field_order, nested_models
 from .health import Health
 from .keys import SCHEMA_OF
 from .mapping import MapGrid, MapPoints
@@ -26,6 +27,16 @@ def write_json_schemas(out_dir: str | Path) -> list[Path]:
         schema["$id"] = f"{name}/{cls.VERSION}"
         schema["x-flsight-version"] = cls.VERSION
         schema["x-flsight-encoding"] = f"application/msgpack;{name}/{cls.VERSION}"
+        # the body is positional (schemas/codec.py, layout 2): a client needs every model's field order,
+        # which the sorted "properties" below do not give
+        schema["x-flsight-body"] = (
+            "msgpack array of the field values in x-flsight-field-order (nested models likewise, numpy "
+            "arrays as [dtype, shape, offset] into the payload's blob); see schemas/codec.py"
+        )
+        schema["x-flsight-field-order"] = field_order(cls)
+        defs = schema.get("$defs", {})
+        for sub in nested_models(cls)[1:]:
+            defs[sub.__name__]["x-flsight-field-order"] = field_order(sub)
         path = out / f"{name}.v{cls.VERSION}.json"
         path.write_text(json.dumps(schema, indent=2, sort_keys=True) + "\n")
         written.append(path)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import zlib
 
 import msgpack
 import numpy as np
@@ -11,7 +12,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import schemas as S
-from schemas.codec import decode, decode_any, encode, encode_tree, encoding_of, parse_encoding
+from schemas.codec import decode, decode_any, encode, encode_tree, encoding_of, field_order, parse_encoding
 from schemas.registry import MESSAGES
 from tests.strategies import STRATEGIES, examples
 
@@ -87,10 +88,10 @@ def test_arrays_are_views_into_the_payload(kind):
 def test_payload_is_plain_msgpack():
     frame = examples(S.SonarFrame, 1)[0]
     n_body, body, _pad, blob = msgpack.unpackb(encode(frame), raw=False)
-    desc = body["image"]["$nd"]
-    img = np.frombuffer(blob, dtype=desc[0], count=math.prod(desc[1]), offset=desc[2]).reshape(desc[1])
+    dtype, shape, offset = body[field_order(S.SonarFrame).index("image")]
+    img = np.frombuffer(blob, dtype=dtype, count=math.prod(shape), offset=offset).reshape(shape)
     assert np.array_equal(img, frame.image)
-    assert body["header"]["schema"] == "flsight.sonar.SonarFrame"
+    assert dict(zip(field_order(S.Header), body[0], strict=True))["schema"] == "flsight.sonar.SonarFrame"
 
 
 def test_encoding_names_schema_and_version():
@@ -149,7 +150,7 @@ MUTATIONS_PER_DECODER = 10_000
 
 @pytest.mark.parametrize("cls", ALL, ids=lambda c: c.SCHEMA)
 def test_malformed_payloads_only_raise_decode_error(cls):
-    rng = np.random.default_rng(abs(hash(cls.SCHEMA)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(cls.SCHEMA.encode()))
     originals = [encode(m) for m in examples(cls, 8)]
     rejected = outcomes = 0
     for i in range(MUTATIONS_PER_DECODER):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import threading
+import zlib
 
 import msgpack
 import numpy as np
@@ -158,13 +159,14 @@ def leaves(tree, path=()):
             yield from leaves(v, (*path, i))
 
 
+# the header, its schema name and its version: decode checks them first, for both paths alike
+PROTECTED = {(0,), (0, C._H_SCHEMA), (0, C._H_VERSION)}
+
+
 def mutate(body, rng):
-    """A deep copy of ``body`` with one leaf replaced, one key deleted, or one key added."""
+    """A deep copy of ``body`` (layout 2) with one value replaced, one value or key deleted, or one added."""
     out = copy.deepcopy(body)
-    # not the schema name and version: decode checks them first, for both paths alike
-    spots = [
-        p for p, _ in leaves(out) if p and p not in (("header",), ("header", "schema"), ("header", "version"))
-    ]
+    spots = [p for p, _ in leaves(out) if p and p not in PROTECTED]
     path = spots[int(rng.integers(len(spots)))]
     parent = out
     for k in path[:-1]:
@@ -172,8 +174,8 @@ def mutate(body, rng):
     kind = rng.random()
     if kind < 0.8:
         parent[path[-1]] = copy.deepcopy(POOL[int(rng.integers(len(POOL)))])
-    elif kind < 0.9 and isinstance(parent, dict):
-        del parent[path[-1]]
+    elif kind < 0.9:
+        del parent[path[-1]]  # from a list: every later value moves one position forward
     elif isinstance(parent, dict):
         parent["extra_" + str(path[-1])] = 1
     else:
@@ -186,7 +188,7 @@ MUTATIONS = 1500
 
 @pytest.mark.parametrize("cls", ALL, ids=lambda c: c.SCHEMA)
 def test_mutated_bodies_compiled_never_accepts_what_pydantic_rejects(cls):
-    rng = np.random.default_rng(abs(hash(cls.SCHEMA)) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(cls.SCHEMA.encode()))
     originals = []
     for m in examples(cls, 6):
         body, buf, start, _ = C._split(C.encode(m))
@@ -214,9 +216,12 @@ def test_mutated_bodies_compiled_never_accepts_what_pydantic_rejects(cls):
 
 
 def _frame_tree(**changes):
+    """The layout-2 body of a valid SonarFrame with some values changed, and its array section."""
     msg = examples(S.SonarFrame, 1)[0]
     body, buf, start, _ = C._split(C.encode(msg))
-    body.update(changes)
+    order = C.field_order(S.SonarFrame)
+    for name, value in changes.items():
+        body[order.index(name)] = value
     return body, bytes(buf[start:])
 
 
@@ -237,12 +242,9 @@ def test_non_finite_scalars_are_rejected_by_both_paths(bad):
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_non_finite_array_elements_are_rejected_by_both_paths(bad):
     msg = examples(S.NavState, 1)[0]
-    tree = {k: v for k, v in msg.__dict__.items() if k != "header"}
-    tree["header"] = {**msg.header.__dict__}
-    tree["header"]["schema"] = tree["header"].pop("schema_name")
-    pos = tree["position_ned_m"].copy()
+    pos = msg.position_ned_m.copy()
     pos[1] = bad
-    fast, ref = paths(S.NavState, C.encode_tree({**tree, "position_ned_m": pos}))
+    fast, ref = paths(S.NavState, C.encode(msg.model_copy(update={"position_ned_m": pos})))
     assert fast is None and isinstance(ref, S.DecodeError)
     assert (ref.reason, ref.field) == ("not_finite", "position_ned_m")
 
