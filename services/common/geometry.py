@@ -673,3 +673,64 @@ __all__ += [
     "so3_log_fast",
     "interpolate_rotation_fast",
 ]
+
+
+# Scalar twins of the sonar-geometry functions, for per-target code that handles a few targets per
+# ping (the tracker's small-track-count path), where numpy's per-call overhead is ~100x the arithmetic.
+# Same conventions as their numpy originals; tests/unit/test_tracking_fast_path.py checks each against
+# its twin.
+
+
+def ray_frame_fast(azimuth: float, elevation: float) -> tuple[Vec3, Vec3, Vec3]:
+    """``(u, ∂u/∂a, ∂u/∂e)`` at one ``(a, e)`` (twin of :func:`ray_direction` and
+    :func:`ray_direction_derivatives`): ``u = [cos e cos a, cos e sin a, sin e]``."""
+    ca, sa = math.cos(azimuth), math.sin(azimuth)
+    ce, se = math.cos(elevation), math.sin(elevation)
+    return (ce * ca, ce * sa, se), (-ce * sa, ce * ca, 0.0), (-se * ca, -se * sa, ce)
+
+
+def elevation_on_plane_fast(
+    range_m: float, azimuth: float, down_sonar: Vec3, depth_below_sonar_m: float
+) -> float:
+    """Elevation (rad) of the sample ``(r, a)`` on the plane ``depth_below_sonar_m`` below the sonar, or
+    NaN where there is none (twin of :func:`elevation_on_plane`, same root). ``down_sonar``: the world
+    down axis in the sonar frame, ``q`` = the third row of ``R_world_sonar``."""
+    qx, qy, qz = down_sonar
+    A = qx * math.cos(azimuth) + qy * math.sin(azimuth)
+    rho = math.hypot(A, qz)
+    if not (range_m > 0.0 and rho > 0.0):
+        return math.nan
+    c = depth_below_sonar_m / (range_m * rho)
+    if not abs(c) <= 1.0:  # also false for NaN
+        return math.nan
+    e = (math.atan2(qz, A) - math.acos(c) + math.pi) % (2.0 * math.pi) - math.pi  # wrap to [-π, π)
+    return e if math.cos(e) > 0.0 else math.nan
+
+
+def sonar_xyz_to_polar_fast(xyz: Vec3) -> Vec3:
+    """``(r, azimuth, elevation)`` of one sonar-frame point (twin of :func:`sonar_xyz_to_polar`)."""
+    x, y, z = xyz
+    r = math.sqrt(x * x + y * y + z * z)
+    return r, math.atan2(y, x), math.asin(max(-1.0, min(1.0, z / (r if r > 0.0 else 1.0))))
+
+
+def sonar_polar_jacobian_fast(xyz: Vec3) -> Mat3:
+    """``∂(r, a, e)/∂(x, y, z)`` at one point, a row-major 9-tuple (twin of :func:`sonar_polar_jacobian`)."""
+    x, y, z = xyz
+    rho2 = x * x + y * y
+    rho = math.sqrt(rho2)
+    r2 = rho2 + z * z
+    r = math.sqrt(r2)
+    return (
+        x / r, y / r, z / r,
+        -y / rho2, x / rho2, 0.0,
+        -x * z / (rho * r2), -y * z / (rho * r2), rho / r2,
+    )  # fmt: skip
+
+
+__all__ += [
+    "ray_frame_fast",
+    "elevation_on_plane_fast",
+    "sonar_xyz_to_polar_fast",
+    "sonar_polar_jacobian_fast",
+]

@@ -38,7 +38,10 @@ e.g. half a tether length) or carry ``h_t`` as a (constant) state with ``S`` as 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from functools import cached_property, lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
@@ -46,11 +49,21 @@ from schemas.errors import FlsightError
 from services.common.geometry import (
     SonarMount,
     elevation_on_plane,
+    elevation_on_plane_fast,
+    mat3_apply,
+    mat3_apply_transpose,
+    mat3_mul,
+    mat3_tmul,
     ray_direction,
     ray_direction_derivatives,
+    ray_frame_fast,
     rotation_zyx,
+    rotation_zyx_fast,
     skew,
     sonar_polar_jacobian,
+    sonar_polar_jacobian_fast,
+    sonar_xyz_to_polar,
+    sonar_xyz_to_polar_fast,
 )
 
 __all__ = [
@@ -58,9 +71,14 @@ __all__ = [
     "NavKinematics",
     "FlowRates",
     "PolarPrediction",
+    "PolarPredictionOne",
     "HeightSensitivity",
+    "FlowStep",
     "theoretical_flow",
+    "flow_step",
     "predict_polar",
+    "predict_polar_step",
+    "predict_polar_one",
     "flow_height_sensitivity",
 ]
 
@@ -140,6 +158,8 @@ class PolarPrediction:
     ``range_m`` (m), ``azimuth_rad`` (rad), ``elevation_rad`` (rad, positive down) at ``t + dt``;
     ``jacobian``: ``∂(d(t+dt), δ(t+dt)) / ∂(d(t), δ(t))``, shape ``S + (2, 2)``, analytic (the exact
     derivative of the discrete map, plane constraint included); ``valid`` as in :class:`FlowRates`.
+    ``position_sonar``: the predicted sonar-frame position ``s'`` (m), ``S + (3,)``; ``jacobian_sonar``:
+    ``∂(d', δ')/∂s'`` there, ``S + (2, 3)`` (what a process noise built in the sonar frame needs).
     """
 
     range_m: np.ndarray
@@ -147,6 +167,8 @@ class PolarPrediction:
     elevation_rad: np.ndarray
     jacobian: np.ndarray
     valid: np.ndarray
+    position_sonar: np.ndarray | None = None
+    jacobian_sonar: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -231,20 +253,104 @@ def theoretical_flow(range_m, azimuth_rad, nav: NavKinematics, mount: SonarMount
     return FlowRates(d_dot, a_dot, g.elevation, m, g.valid, e_dot)
 
 
-def _rk4_linear(m, A, b, dt: float, n_steps: int) -> np.ndarray:
-    """RK4 of ``ṁ = A m + b`` (``A`` (3, 3), ``b`` (3,), constant over ``dt``); ``m`` is ``(..., 3)``."""
-    h = dt / n_steps
+@dataclass(frozen=True)
+class FlowStep:
+    """One prediction step's map, the same for every target of a ping (built by :func:`flow_step`).
 
-    def f(x):
-        return x @ A.T + b
+    RK4 of paper eq. 7 with ``ω`` and ``v`` held constant, ``ṁ = A m + b`` (``A = -[ω]ₓ``, ``b = -v``),
+    is an affine map of the start position, exactly: one step of length ``τ`` is
+    ``m' = Φ₁ m + g₁`` with ``Φ₁ = I + τA + (τA)²/2 + (τA)³/6 + (τA)⁴/24`` and
+    ``g₁ = τ (I + τA/2 + (τA)²/6 + (τA)³/24) b`` (each RK4 stage is affine in ``m``), and ``n`` steps
+    compose to ``m' = Φ m + g``. In the sonar frame (``s = R_mᵀ (m - l)``) that reads ``s' = M s + c``
+    with ``M = R_mᵀ Φ R_m = ∂s'/∂s`` and ``c = R_mᵀ (Φ l + g - l)``.
 
-    for _ in range(n_steps):
-        k1 = f(m)
-        k2 = f(m + 0.5 * h * k1)
-        k3 = f(m + 0.5 * h * k2)
-        k4 = f(m + h * k3)
-        m = m + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return m
+    ``down_sonar``: ``q``, the world down axis in the sonar frame (third row of ``R_ws``).
+    ``depth_m``: the seafloor's depth below the sonar (m), ``h - (R_wb l)_z``; a target of height
+    ``h_t`` lies on the plane ``depth_m - h_t`` below it. ``R_ws`` (sonar → world), ``M``: row-major
+    9-tuples; ``c``: a 3-tuple. The same as arrays (built on first use, for the batched path):
+    ``R_ws_np``, ``M_np`` (``(3, 3)``), ``c_np`` (``(3,)``).
+    """
+
+    down_sonar: tuple[float, float, float]
+    depth_m: float
+    R_ws: tuple[float, ...]
+    M: tuple[float, ...]
+    c: tuple[float, float, float]
+
+    @cached_property
+    def R_ws_np(self) -> np.ndarray:
+        return np.array(self.R_ws).reshape(3, 3)
+
+    @cached_property
+    def M_np(self) -> np.ndarray:
+        return np.array(self.M).reshape(3, 3)
+
+    @cached_property
+    def c_np(self) -> np.ndarray:
+        return np.array(self.c)
+
+
+def _mount_tuples(mount: SonarMount) -> tuple[tuple[float, ...], tuple[float, float, float]]:
+    """The mount's rotation ``R_m`` (row-major 9-tuple) and lever arm ``l`` (3-tuple), once per mount."""
+    try:
+        return _mount_tuples_cached(mount)
+    except TypeError:  # a mount built with an unhashable lever arm (a list)
+        return _mount_tuples_cached.__wrapped__(mount)
+
+
+@lru_cache(maxsize=64)
+def _mount_tuples_cached(mount: SonarMount) -> tuple[tuple[float, ...], tuple[float, float, float]]:
+    return tuple(mount.rotation.ravel().tolist()), tuple(mount.lever_arm.tolist())
+
+
+def _identity_plus(a: float, A: tuple, b: float, B: tuple, scale: float = 1.0) -> tuple[float, ...]:
+    """``scale·(I + a·A + b·B)`` of row-major 9-tuples."""
+    return (
+        scale * (1.0 + a * A[0] + b * B[0]), scale * (a * A[1] + b * B[1]), scale * (a * A[2] + b * B[2]),
+        scale * (a * A[3] + b * B[3]), scale * (1.0 + a * A[4] + b * B[4]), scale * (a * A[5] + b * B[5]),
+        scale * (a * A[6] + b * B[6]), scale * (a * A[7] + b * B[7]), scale * (1.0 + a * A[8] + b * B[8]),
+    )  # fmt: skip
+
+
+def flow_step(
+    nav: NavKinematics,
+    mount: SonarMount,
+    dt: float,
+    n_steps: int = 1,
+    omega_body: tuple[float, float, float] | None = None,
+    velocity_body: tuple[float, float, float] | None = None,
+) -> FlowStep:
+    """The :class:`FlowStep` of ``n_steps`` RK4 steps over ``dt`` seconds (``dt`` may be negative).
+
+    Attitude and altitude from ``nav``; body rates (rad/s) and velocity (m/s) from ``nav`` too unless
+    given (finite floats: a filter that averages two pings' rates passes the mean)."""
+    if not math.isfinite(dt) or int(n_steps) < 1:
+        raise FlowInputError(f"flow step: dt must be finite and n_steps >= 1, got dt={dt}, n_steps={n_steps}")
+    n_steps = int(n_steps)
+    tau = float(dt) / n_steps
+    wx, wy, wz = nav.omega_body.tolist() if omega_body is None else omega_body
+    vx, vy, vz = nav.velocity_body.tolist() if velocity_body is None else velocity_body
+    # B = τA = -τ[ω]ₓ (paper eq. 7); [ω]ₓ³ = -|ω|²[ω]ₓ gives B³ = -θ²B and B⁴ = -θ²B², θ = τ|ω|
+    B1 = (0.0, tau * wz, -tau * wy, -tau * wz, 0.0, tau * wx, tau * wy, -tau * wx, 0.0)
+    B2 = mat3_mul(B1, B1)
+    theta2 = tau * tau * (wx * wx + wy * wy + wz * wz)
+    a1, a2 = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0  # Φ₁ = I + B + B²/2 + B³/6 + B⁴/24 = I + a₁B + a₂B²
+    b1, b2 = 0.5 - theta2 / 24.0, 1.0 / 6.0  # g₁ = τ (I + B/2 + B²/6 + B³/24) b = τ (I + b₁B + b₂B²) b
+    Phi1 = _identity_plus(a1, B1, a2, B2)
+    G1 = _identity_plus(b1, B1, b2, B2, tau)
+    g1 = mat3_apply(G1, (-vx, -vy, -vz))  # b = -v
+    Phi, g = Phi1, g1
+    for _ in range(n_steps - 1):  # m ← Φ₁ m + g₁ composed: Φ ← Φ₁ Φ, g ← Φ₁ g + g₁
+        Phi = mat3_mul(Phi1, Phi)
+        g = tuple(x + y for x, y in zip(mat3_apply(Phi1, g), g1, strict=True))
+    R_m, lever = _mount_tuples(mount)
+    R_wb = rotation_zyx_fast(nav.roll, nav.pitch, nav.yaw)
+    R_ws = mat3_mul(R_wb, R_m)
+    M = mat3_tmul(R_m, mat3_mul(Phi, R_m))
+    pl = mat3_apply(Phi, lever)
+    c = mat3_apply_transpose(R_m, (pl[0] + g[0] - lever[0], pl[1] + g[1] - lever[1], pl[2] + g[2] - lever[2]))
+    lever_down = R_wb[6] * lever[0] + R_wb[7] * lever[1] + R_wb[8] * lever[2]  # (R_wb l)_z
+    return FlowStep((R_ws[6], R_ws[7], R_ws[8]), float(nav.altitude_m) - lever_down, R_ws, M, c)
 
 
 def predict_polar(
@@ -254,10 +360,10 @@ def predict_polar(
 
     The target is placed on the (raised) plane at the ping (:func:`theoretical_flow`'s ``f_a``), its
     body-frame position is integrated with RK4 over ``dt`` (``n_steps`` equal steps) under paper eq. 7
-    with ``ω`` and ``v`` held constant, and re-projected into the sonar. The Jacobian
-    ``∂(d', δ')/∂(d, δ)`` is analytic: ``P(s') · R_mᵀ · Φ · ∂m/∂(d, δ)``, with ``Φ`` the RK4 map's own
-    (linear) transition matrix and ``∂m/∂(d, δ)`` from implicit differentiation of the plane constraint
-    ``F = d·q·u(δ, e) - D = 0`` (``∂e/∂d = -q·u/(d q·u_e)``, ``∂e/∂δ = -q·u_δ/(q·u_e)``).
+    with ``ω`` and ``v`` held constant (:class:`FlowStep`), and re-projected into the sonar. The Jacobian
+    ``∂(d', δ')/∂(d, δ)`` is analytic: ``P(s') · M · ∂s/∂(d, δ)``, with ``M = R_mᵀ Φ R_m`` (``Φ`` the RK4
+    map's own linear transition matrix) and ``∂s/∂(d, δ)`` from implicit differentiation of the plane
+    constraint ``F = d·q·u(δ, e) - D = 0`` (``∂e/∂d = -q·u/(d q·u_e)``, ``∂e/∂δ = -q·u_δ/(q·u_e)``).
     Units: m, rad, s; ``dt`` may be negative (retrodiction).
     """
     if not np.isfinite(dt) or int(n_steps) < 1:
@@ -265,31 +371,93 @@ def predict_polar(
             f"predict_polar: dt must be finite and n_steps >= 1, got dt={dt}, n_steps={n_steps}"
         )
     d, a = _as_targets(range_m, azimuth_rad)
-    g = _locate(d, a, nav, mount, target_height_m)
-    du_da, du_de = ray_direction_derivatives(a, g.e0)
-    A = -skew(nav.omega_body)  # ṁ = -[ω]ₓ m - v, paper eq. 7
-    b = -nav.velocity_body
-    m1 = _rk4_linear(g.m, A, b, float(dt), int(n_steps))
-    Phi = _rk4_linear(np.eye(3), A, np.zeros(3), float(dt), int(n_steps)).T  # RK4 transition matrix
-    s1 = (m1 - mount.lever_arm) @ mount.rotation  # s' = R_mᵀ (m' - l)
-    d1 = np.linalg.norm(s1, axis=-1)
-    a1 = np.arctan2(s1[..., 1], s1[..., 0])
-    e1 = np.arcsin(np.clip(s1[..., 2] / np.where(d1 > 0, d1, 1.0), -1.0, 1.0))
+    return predict_polar_step(d, a, flow_step(nav, mount, float(dt), int(n_steps)), target_height_m)
+
+
+def predict_polar_step(range_m, azimuth_rad, step: FlowStep, target_height_m=0.0) -> PolarPrediction:
+    """:func:`predict_polar` with the ping's :class:`FlowStep` already built (vectorised over targets).
+
+    Also fills :class:`PolarPrediction`'s ``position_sonar`` and ``jacobian_sonar``."""
+    d, a = _as_targets(range_m, azimuth_rad)
+    q = np.array(step.down_sonar)
+    e, valid = elevation_on_plane(d, a, step.R_ws_np, step.depth_m - np.asarray(target_height_m, float))
+    e0 = np.where(valid, e, 0.0)
+    du_da, du_de = ray_direction_derivatives(a, e0)
+    u = ray_direction(a, e0)
+    s1 = (d[..., None] * u) @ step.M_np.T + step.c_np  # s' = M s + c
+    d1, a1, e1 = sonar_xyz_to_polar(s1)
     # ∂s/∂(d, δ) on the constraint (implicit function theorem)
-    q_u = g.u @ g.q
-    q_ue = du_de @ g.q
-    q_ua = du_da @ g.q
+    q_u = u @ q
+    q_ue = du_de @ q
+    q_ua = du_da @ q
     with np.errstate(divide="ignore", invalid="ignore"):
         e_d = -q_u / (d * q_ue)
         e_a = -q_ua / q_ue
-    ds_dd = g.u + (d * e_d)[..., None] * du_de
+    ds_dd = u + (d * e_d)[..., None] * du_de
     ds_da = d[..., None] * (du_da + e_a[..., None] * du_de)
     ds0 = np.stack([ds_dd, ds_da], axis=-1)  # S + (3, 2)
-    M = mount.rotation.T @ Phi @ mount.rotation  # ∂s'/∂s
     P = sonar_polar_jacobian(s1)[..., :2, :]  # ∂(d', δ')/∂s'
-    jac = P @ M @ ds0
-    d1, a1, e1, jac = _nan_where(g.valid, d1, a1, e1, jac)
-    return PolarPrediction(d1, a1, e1, jac, g.valid)
+    jac = P @ step.M_np @ ds0
+    d1, a1, e1, jac, s1, P = _nan_where(valid, d1, a1, e1, jac, s1, P)
+    return PolarPrediction(d1, a1, e1, jac, valid, s1, P)
+
+
+class PolarPredictionOne(NamedTuple):
+    """One target's prediction (:func:`predict_polar_one`), in plain floats.
+
+    ``range_m``, ``azimuth_rad``, ``elevation_rad``: at ``t + dt``; ``position_sonar``: ``s'`` (m);
+    ``jacobian``: ``∂(d', δ')/∂(d, δ)`` row-major ``(j00, j01, j10, j11)``; ``jacobian_sonar``:
+    ``∂(d', δ')/∂s'`` as two rows. The last two are ``None`` when not asked for.
+    """
+
+    range_m: float
+    azimuth_rad: float
+    elevation_rad: float
+    position_sonar: tuple[float, float, float]
+    jacobian: tuple[float, float, float, float] | None
+    jacobian_sonar: tuple[tuple[float, float, float], tuple[float, float, float]] | None
+
+
+def predict_polar_one(
+    range_m: float, azimuth_rad: float, step: FlowStep, target_height_m: float = 0.0, jacobian: bool = True
+) -> PolarPredictionOne | None:
+    """:func:`predict_polar_step` for one target in plain floats (the same equations), ``None`` where it is
+    not valid. For code that predicts a few targets per ping, where numpy's per-call cost dominates."""
+    d, a = range_m, azimuth_rad
+    q = step.down_sonar
+    e = elevation_on_plane_fast(d, a, q, step.depth_m - target_height_m)
+    if e != e:  # NaN: no ray at (d, a) meets the plane
+        return None
+    u, u_a, u_e = ray_frame_fast(a, e)
+    mx, my, mz = mat3_apply(step.M, (d * u[0], d * u[1], d * u[2]))
+    c = step.c
+    s1 = (mx + c[0], my + c[1], mz + c[2])  # s' = M s + c
+    if s1[0] == 0.0 and s1[1] == 0.0:  # on the sonar's axis: no azimuth
+        return None
+    d1, a1, e1 = sonar_xyz_to_polar_fast(s1)
+    if not jacobian:
+        return PolarPredictionOne(d1, a1, e1, s1, None, None)
+    q_u = q[0] * u[0] + q[1] * u[1] + q[2] * u[2]
+    q_ue = q[0] * u_e[0] + q[1] * u_e[1] + q[2] * u_e[2]
+    q_ua = q[0] * u_a[0] + q[1] * u_a[1]  # u_a has no z component
+    if q_ue == 0.0:  # the ray grazes the plane: the constraint does not fix e
+        return None
+    e_d = -q_u / (d * q_ue)
+    e_a = -q_ua / q_ue
+    k = d * e_d
+    ds_dd = mat3_apply(step.M, (u[0] + k * u_e[0], u[1] + k * u_e[1], u[2] + k * u_e[2]))  # M ∂s/∂d
+    ds_da = mat3_apply(
+        step.M, (d * (u_a[0] + e_a * u_e[0]), d * (u_a[1] + e_a * u_e[1]), d * e_a * u_e[2])
+    )  # M ∂s/∂δ
+    Pj = sonar_polar_jacobian_fast(s1)
+    p0, p1 = Pj[0:3], Pj[3:6]
+    jac = (
+        p0[0] * ds_dd[0] + p0[1] * ds_dd[1] + p0[2] * ds_dd[2],
+        p0[0] * ds_da[0] + p0[1] * ds_da[1] + p0[2] * ds_da[2],
+        p1[0] * ds_dd[0] + p1[1] * ds_dd[1],
+        p1[0] * ds_da[0] + p1[1] * ds_da[1],
+    )  # P(s') · M · ∂s/∂(d, δ); P's azimuth row has no z component
+    return PolarPredictionOne(d1, a1, e1, s1, jac, (p0, p1))
 
 
 def flow_height_sensitivity(

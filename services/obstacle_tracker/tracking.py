@@ -91,13 +91,21 @@ from schemas.errors import FlsightError
 from services.common.geometry import (
     SonarMount,
     effective_region,
-    polar_to_sonar_xyz,
+    mat3_apply,
+    mat3_mul,
     so3_exp,
-    sonar_polar_jacobian,
 )
 
 from .detection import Detection
-from .flow import FlowInputError, NavKinematics, predict_polar, theoretical_flow
+from .flow import (
+    FlowInputError,
+    FlowStep,
+    NavKinematics,
+    flow_step,
+    predict_polar_one,
+    predict_polar_step,
+    theoretical_flow,
+)
 
 __all__ = [
     "TrackingInputError",
@@ -692,11 +700,11 @@ def _distinct_row_minima(d2: np.ndarray, ok: np.ndarray) -> list[tuple[int, int]
     hence optimal (ties between equal minima may pick either)."""
     masked = np.where(ok, d2, np.inf)
     best = np.argmin(masked, axis=1)
-    rows = np.nonzero(np.isfinite(masked[np.arange(len(best)), best]))[0]
-    cols = best[rows]
-    if np.unique(cols).size != cols.size:
+    rows = np.nonzero(ok[np.arange(len(best)), best])[0].tolist()
+    cols = best[rows].tolist()
+    if len(set(cols)) != len(cols):
         return None
-    return list(zip(rows.tolist(), cols.tolist(), strict=True))
+    return list(zip(rows, cols, strict=True))
 
 
 def _clusters(ok: np.ndarray) -> list[tuple[list[int], list[int]]]:
@@ -754,6 +762,14 @@ class _Track:
     Q: np.ndarray | None = None
 
 
+# Up to this many tracks the filters work track by track in plain floats (the nav-aided flow,
+# Jacobian and process noise by flow.predict_polar_one; the Kalman update by _update_one); above it, in
+# one vectorised numpy pass over all tracks, whose tens of numpy calls cost more than the arithmetic
+# below ~10 tracks. The two forms are the same equations and agree to rounding
+# (tests/unit/test_tracking_fast_path.py); the threshold comes from bench/bench_tracking.py.
+_FEW_TRACKS = 8
+
+
 def _batch_predict(tracks: list[_Track], X1: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
     """``x = f(x)`` (given as ``X1 (n, k)``), ``P = F P Fᵀ + Q`` for every track at once.
 
@@ -761,15 +777,37 @@ def _batch_predict(tracks: list[_Track], X1: np.ndarray, F: np.ndarray, Q: np.nd
     ``kalman.predict`` (checked against it in the tests), batched with numpy.
     """
     P = np.array([t.P for t in tracks])
-    Ft = np.swapaxes(F, -1, -2)
-    P1 = F @ P @ Ft + Q  # P = F P Fᵀ + Q
+    P1 = F @ P @ np.swapaxes(F, -1, -2) + Q  # P = F P Fᵀ + Q
     P1 = 0.5 * (P1 + np.swapaxes(P1, -1, -2))
-    Fs = np.broadcast_to(F, P1.shape)
-    Qs = np.broadcast_to(Q, P1.shape)
+    F_shared, Q_shared = F.ndim == 2, Q.ndim == 2
     for k, t in enumerate(tracks):
         t.x = t.x_prior = X1[k]
         t.P = t.P_prior = P1[k]
-        t.F, t.Q = Fs[k], Qs[k]
+        t.F = F if F_shared else F[k]
+        t.Q = Q if Q_shared else Q[k]
+
+
+_TRANSPOSE_3X3 = (0, 3, 6, 1, 4, 7, 2, 5, 8)  # index of element (j, i) for element (i, j), row-major
+
+
+def _predict_few(tracks: list[_Track], X1: list, F: list, Q: list) -> None:
+    """:func:`_batch_predict` for a few tracks of 3 states in plain floats: ``X1`` the predicted states,
+    ``F`` and ``Q`` row-major 9-tuples, one per track; ``P = F P Fᵀ + Q``, symmetrised, as there."""
+    P1 = []
+    for t, f, q in zip(tracks, F, Q, strict=True):
+        fpf = mat3_mul(mat3_mul(f, tuple(t.P.ravel().tolist())), tuple(f[i] for i in _TRANSPOSE_3X3))
+        a = [x + y for x, y in zip(fpf, q, strict=True)]  # P = F P Fᵀ + Q
+        P1.append([0.5 * (a[i] + a[j]) for i, j in enumerate(_TRANSPOSE_3X3)])
+    n = len(tracks)
+    X1a = np.array(X1)
+    P1a, Fa, Qa = np.array(P1).reshape(n, 3, 3), np.array(F).reshape(n, 3, 3), np.array(Q).reshape(n, 3, 3)
+    for k, t in enumerate(tracks):
+        t.x = t.x_prior = X1a[k]
+        t.P = t.P_prior = P1a[k]
+        t.F, t.Q = Fa[k], Qa[k]
+
+
+_ADJUGATE_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
 
 
 def _batch_update(tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
@@ -783,16 +821,53 @@ def _batch_update(tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
     k = X.shape[1]
     y = Z - X[:, :2]  # y = z - Hx
     S = P[:, :2, :2] + R  # S = HPHᵀ + R
-    a, b, c, dd = S[:, 0, 0], S[:, 0, 1], S[:, 1, 0], S[:, 1, 1]
-    det = a * dd - b * c
-    S_inv = np.stack([np.stack([dd, -b], -1), np.stack([-c, a], -1)], -2) / det[:, None, None]
+    det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+    # S⁻¹ = adj(S)/det, adj(S) = [[S₁₁, -S₀₁], [-S₁₀, S₀₀]]
+    S_inv = np.swapaxes(S[:, ::-1, ::-1], 1, 2) * (_ADJUGATE_SIGN / det[:, None, None])
     K = P[:, :, :2] @ S_inv  # K = PHᵀS⁻¹
-    X1 = X + np.einsum("nij,nj->ni", K, y)  # x = x + Ky
-    I_KH = np.broadcast_to(np.eye(k), P.shape).copy()
-    I_KH[:, :, :2] -= K  # I - KH
-    P1 = I_KH @ P @ np.swapaxes(I_KH, -1, -2) + K @ R @ np.swapaxes(K, -1, -2)  # Joseph form
+    X1 = X + (K @ y[:, :, None])[:, :, 0]  # x = x + Ky
+    I_KH = np.eye(k) - K @ np.eye(2, k)  # I - KH
+    P1 = I_KH @ P @ np.swapaxes(I_KH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)  # Joseph form
     for i, t in enumerate(tracks):
         t.x, t.P = X1[i], P1[i]
+
+
+def _update_one(x: list, P: list, z, R) -> tuple[list, list]:
+    """One track's Kalman update in plain floats, the equations of :func:`_batch_update` with the
+    structure of ``H = [I₂ 0]`` written out: ``x`` (k), ``P`` (k rows of k), ``z`` (2), ``R`` (2 rows of 2).
+
+    ``HP`` is ``P``'s first two rows, so ``(I - KH) P = P - K·P[:2]`` and
+    ``(I - KH) P (I - KH)ᵀ = A - A[:, :2]·Kᵀ`` with ``A = (I - KH) P`` (Joseph form, as filterpy)."""
+    P0, P1 = P[0], P[1]
+    y0, y1 = z[0] - x[0], z[1] - x[1]  # y = z - Hx
+    s00, s01 = P0[0] + R[0][0], P0[1] + R[0][1]  # S = HPHᵀ + R
+    s10, s11 = P1[0] + R[1][0], P1[1] + R[1][1]
+    det = s00 * s11 - s01 * s10
+    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det  # S⁻¹
+    K = [(p[0] * i00 + p[1] * i10, p[0] * i01 + p[1] * i11) for p in P]  # K = PHᵀS⁻¹
+    x1 = [xi + ka * y0 + kb * y1 for xi, (ka, kb) in zip(x, K, strict=True)]  # x = x + Ky
+    A = [
+        [pij - ka * p0j - kb * p1j for pij, p0j, p1j in zip(pi, P0, P1, strict=True)]
+        for pi, (ka, kb) in zip(P, K, strict=True)
+    ]  # (I - KH) P
+    r00, r01, r10, r11 = R[0][0], R[0][1], R[1][0], R[1][1]
+    KR = [(ka * r00 + kb * r10, ka * r01 + kb * r11) for ka, kb in K]
+    P_new = [
+        [ai[j] - ai[0] * kj0 - ai[1] * kj1 + kri0 * kj0 + kri1 * kj1 for j, (kj0, kj1) in enumerate(K)]
+        for ai, (kri0, kri1) in zip(A, KR, strict=True)
+    ]  # (I - KH) P (I - KH)ᵀ + K R Kᵀ
+    return x1, P_new
+
+
+def _update(tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
+    """The Kalman update of :func:`_batch_update`, one track at a time (:func:`_update_one`) for a few
+    tracks, where numpy's per-call cost (~70 us for the batched form) outweighs the arithmetic."""
+    if len(tracks) > _FEW_TRACKS:
+        _batch_update(tracks, Z, R)
+        return
+    for t, z, r in zip(tracks, Z.tolist(), R.tolist(), strict=True):
+        x1, P1 = _update_one(t.x.tolist(), t.P.tolist(), z, r)
+        t.x, t.P = np.array(x1), np.array(P1)
 
 
 class Predictor(Protocol):
@@ -805,6 +880,9 @@ class Predictor(Protocol):
     def predict(self, tracks: list[_Track], dt: float, previous: Scan, scan: Scan) -> None: ...
 
     def update(self, tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None: ...
+
+
+_HEIGHT_STEP_M = 1e-3
 
 
 class NavAidedPredictor:
@@ -820,6 +898,8 @@ class NavAidedPredictor:
     def __init__(self, mount: SonarMount, config: NavAidedConfig | None = None) -> None:
         self.mount = mount
         self.config = config or NavAidedConfig()
+        self._R_m = tuple(mount.rotation.ravel().tolist())
+        self._lever = tuple(mount.lever_arm.tolist())
 
     def new_state(self, measurement: Measurement) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.config
@@ -829,68 +909,65 @@ class NavAidedPredictor:
         P[2, 2] = cfg.target_height_sigma_m**2
         return x, P
 
-    def _step_nav(self, previous: Scan, scan: Scan) -> NavKinematics | None:
+    def flow_step(self, previous: Scan, scan: Scan, dt: float) -> tuple[FlowStep, float] | None:
+        """The step's flow map and the altitude (m) it starts from, ``None`` without navigation now.
+
+        Attitude and altitude of the previous ping, rates and velocity averaged over both pings (the
+        current ping's navigation alone when the previous one had none)."""
         now, before = scan.nav, previous.nav
         if now is None:
             return None
         if before is None:
-            return now
-        return NavKinematics(
-            roll=before.roll,
-            pitch=before.pitch,
-            yaw=before.yaw,
-            omega_body=0.5 * (before.omega_body + now.omega_body),
-            velocity_body=0.5 * (before.velocity_body + now.velocity_body),
-            altitude_m=before.altitude_m,
-        )
+            return flow_step(now, self.mount, dt, self.config.rk4_steps), now.altitude_m
+        w0, w1 = before.omega_body.tolist(), now.omega_body.tolist()
+        v0, v1 = before.velocity_body.tolist(), now.velocity_body.tolist()
+        omega = (0.5 * (w0[0] + w1[0]), 0.5 * (w0[1] + w1[1]), 0.5 * (w0[2] + w1[2]))
+        velocity = (0.5 * (v0[0] + v1[0]), 0.5 * (v0[1] + v1[1]), 0.5 * (v0[2] + v1[2]))
+        step = flow_step(before, self.mount, dt, self.config.rk4_steps, omega, velocity)
+        return step, before.altitude_m
 
-    def _height_limits(self, nav: NavKinematics) -> tuple[float, float]:
+    @staticmethod
+    def _height_limits(step: FlowStep, altitude_m: float) -> tuple[float, float]:
         """Heights the flow is evaluated at: the plane must stay at least 0.2 m below the sonar."""
-        sonar_height = nav.altitude_m - float((nav.rotation @ self.mount.lever_arm)[2])
-        return -nav.altitude_m, sonar_height - 0.2
+        return -altitude_m, step.depth_m - 0.2
 
-    def transition(self, X: np.ndarray, nav: NavKinematics, dt: float):
-        """The flow step of every track: ``(X1 (n, 3), F (n, 3, 3), valid (n,), m1 (n, 3))``.
+    def transition(self, X: np.ndarray, step: FlowStep, altitude_m: float):
+        """The flow step of every track: ``(X1 (n, 3), F (n, 3, 3), valid (n,), pred)``.
 
-        One vectorised :func:`~services.obstacle_tracker.flow.predict_polar` call on ``2n`` targets:
-        each track at its height ``h`` and at ``h - Δh``, so that ``F``'s height column
+        One vectorised :func:`~services.obstacle_tracker.flow.predict_polar_step` call on ``2n``
+        targets: each track at its height ``h`` and at ``h - Δh``, so that ``F``'s height column
         ``∂(d', δ')/∂h`` is the backward difference of the exact discrete map (``Δh`` = 1 mm), and its
-        ``(d, δ)`` block the flow's analytic Jacobian. ``m1``: predicted body-frame positions (m).
+        ``(d, δ)`` block the flow's analytic Jacobian. ``pred``: that prediction (its first ``n``
+        entries are the tracks' own, with the sonar-frame position and Jacobian the noise needs).
         """
-        cfg = self.config
         n = X.shape[0]
-        lo, hi = self._height_limits(nav)
+        lo, hi = self._height_limits(step, altitude_m)
         h = np.clip(X[:, 2], lo, hi)
-        dh = _HEIGHT_STEP_M
         d2 = np.concatenate([X[:, 0], X[:, 0]])
         a2 = np.concatenate([X[:, 1], X[:, 1]])
-        pred = predict_polar(d2, a2, nav, self.mount, dt, np.concatenate([h, h - dh]), cfg.rk4_steps)
+        pred = predict_polar_step(d2, a2, step, np.concatenate([h, h - _HEIGHT_STEP_M]))
         valid = pred.valid[:n] & pred.valid[n:]
         X1 = X.copy()
         X1[:, 0], X1[:, 1] = pred.range_m[:n], pred.azimuth_rad[:n]
         F = np.zeros((n, 3, 3))
         F[:, :2, :2] = pred.jacobian[:n]  # paper eq. 15's discrete map, analytic Jacobian
-        F[:, 0, 2] = (pred.range_m[:n] - pred.range_m[n:]) / dh
-        F[:, 1, 2] = (pred.azimuth_rad[:n] - pred.azimuth_rad[n:]) / dh
+        F[:, 0, 2] = (pred.range_m[:n] - pred.range_m[n:]) / _HEIGHT_STEP_M
+        F[:, 1, 2] = (pred.azimuth_rad[:n] - pred.azimuth_rad[n:]) / _HEIGHT_STEP_M
         F[:, 2, 2] = 1.0
-        s1 = polar_to_sonar_xyz(
-            np.where(valid, X1[:, 0], 1.0),
-            np.where(valid, X1[:, 1], 0.0),
-            np.where(valid, pred.elevation_rad[:n], 0.0),
-        )
-        return X1, F, valid, s1
+        return X1, F, valid, pred
 
-    def process_noise(self, F: np.ndarray, s1: np.ndarray, sigma: NavUncertainty, dt: float) -> np.ndarray:
+    def process_noise(self, F: np.ndarray, pred, sigma: NavUncertainty, dt: float) -> np.ndarray:
         """``Q`` per track ``(n, 3, 3)`` (module docstring): velocity, body-rate, altitude/attitude terms,
-        the floor, and the height's random walk. ``s1``: predicted sonar-frame positions (m)."""
+        the floor, and the height's random walk. ``pred``: :meth:`transition`'s prediction (its first
+        ``n`` sonar-frame positions ``s'`` and Jacobians ``∂(d', δ')/∂s'``, where invalid: NaN)."""
         cfg = self.config
+        n = len(F)
         R_m, lever = self.mount.rotation, self.mount.lever_arm
-        m1 = lever + s1 @ R_m.T
-        J = sonar_polar_jacobian(s1)[..., :2, :] @ R_m.T  # ∂(d, δ)/∂m = ∂(d, δ)/∂s · R_mᵀ, (n, 2, 3)
-        Jt = np.swapaxes(J, -1, -2)
+        m1 = lever + pred.position_sonar[:n] @ R_m.T  # m' = l + R_m s'
+        J = pred.jacobian_sonar[:n] @ R_m.T  # ∂(d, δ)/∂m = ∂(d, δ)/∂s · R_mᵀ, (n, 2, 3)
         dt2 = dt * dt
-        Q = np.zeros((len(s1), 3, 3))
-        Qp = sigma.velocity_sigma_mps**2 * dt2 * (J @ Jt)  # Q_v
+        Q = np.zeros((n, 3, 3))
+        Qp = sigma.velocity_sigma_mps**2 * dt2 * (J @ np.swapaxes(J, -1, -2))  # Q_v
         Jm = np.cross(J, m1[:, None, :])  # J [m]ₓ: each row r of J becomes r × m
         Qp += sigma.omega_sigma_radps**2 * dt2 * (Jm @ np.swapaxes(Jm, -1, -2))  # Q_ω
         col = F[:, :2, 2]  # ∂(d', δ')/∂h over this step: an altitude or level error acts the same way
@@ -903,42 +980,121 @@ class NavAidedPredictor:
         Q[:, 2, 2] = cfg.height_noise_m2ps * dt
         return Q
 
-    def _fallback_transition(self, X: np.ndarray, rates: np.ndarray, dt: float):
-        """Constant velocity at the last flow rates: ``(X1, F = I, Q)`` for tracks without a flow."""
+    def _fallback_noise(self, dt: float) -> np.ndarray:
+        """``Q = diag(σ_ḋ², σ_δ̇², q_h/dt) dt²`` of the fallback (constant velocity at the last rates)."""
         cfg = self.config
-        X1 = X.copy()
-        X1[:, :2] += rates * dt
-        Q = np.zeros((3, 3))
-        Q[0, 0] = (cfg.fallback_range_rate_sigma_mps * dt) ** 2
-        Q[1, 1] = (cfg.fallback_azimuth_rate_sigma_radps * dt) ** 2
-        Q[2, 2] = cfg.height_noise_m2ps * dt
-        return X1, np.broadcast_to(np.eye(3), (len(X), 3, 3)), np.broadcast_to(Q, (len(X), 3, 3))
+        return np.diag(
+            [
+                (cfg.fallback_range_rate_sigma_mps * dt) ** 2,
+                (cfg.fallback_azimuth_rate_sigma_radps * dt) ** 2,
+                cfg.height_noise_m2ps * dt,
+            ]
+        )
+
+    def _transition_one(self, x, step: FlowStep, lo: float, hi: float, sigma: NavUncertainty, dt: float):
+        """:meth:`transition` and :meth:`process_noise` of one track ``x = [d, δ, h]`` in plain floats:
+        ``(x1, F, Q)`` as row-major tuples, or ``None`` where the flow has no solution (fallback)."""
+        d, a, h = x
+        hc = min(max(h, lo), hi)
+        p = predict_polar_one(d, a, step, hc)
+        if p is None:
+            return None
+        p_low = predict_polar_one(d, a, step, hc - _HEIGHT_STEP_M, jacobian=False)
+        if p_low is None:
+            return None
+        j00, j01, j10, j11 = p.jacobian
+        c0 = (p.range_m - p_low.range_m) / _HEIGHT_STEP_M  # F's height column, backward difference
+        c1 = (p.azimuth_rad - p_low.azimuth_rad) / _HEIGHT_STEP_M
+        # process noise (module docstring), as process_noise
+        cfg = self.config
+        R_m, lever = self._R_m, self._lever
+        mx, my, mz = mat3_apply(R_m, p.position_sonar)
+        mx, my, mz = mx + lever[0], my + lever[1], mz + lever[2]  # m' = l + R_m s'
+        jr = mat3_apply(R_m, p.jacobian_sonar[0])  # rows of ∂(d, δ)/∂m = ∂(d, δ)/∂s · R_mᵀ
+        ja = mat3_apply(R_m, p.jacobian_sonar[1])
+        kr = (jr[1] * mz - jr[2] * my, jr[2] * mx - jr[0] * mz, jr[0] * my - jr[1] * mx)  # J [m]ₓ rows
+        ka = (ja[1] * mz - ja[2] * my, ja[2] * mx - ja[0] * mz, ja[0] * my - ja[1] * mx)
+        dt2 = dt * dt
+        qv = sigma.velocity_sigma_mps**2 * dt2
+        qw = sigma.omega_sigma_radps**2 * dt2
+        var_alt = sigma.altitude_sigma_m**2 + (mx * mx + my * my) * sigma.attitude_sigma_rad**2
+        q00 = (
+            qv * (jr[0] * jr[0] + jr[1] * jr[1] + jr[2] * jr[2])  # Q_v
+            + qw * (kr[0] * kr[0] + kr[1] * kr[1] + kr[2] * kr[2])  # Q_ω
+            + var_alt * c0 * c0  # Q_alt
+            + cfg.range_noise_m2ps * dt
+        )
+        q01 = (
+            qv * (jr[0] * ja[0] + jr[1] * ja[1] + jr[2] * ja[2])
+            + qw * (kr[0] * ka[0] + kr[1] * ka[1] + kr[2] * ka[2])
+            + var_alt * c0 * c1
+        )
+        q11 = (
+            qv * (ja[0] * ja[0] + ja[1] * ja[1] + ja[2] * ja[2])
+            + qw * (ka[0] * ka[0] + ka[1] * ka[1] + ka[2] * ka[2])
+            + var_alt * c1 * c1
+            + cfg.azimuth_noise_rad2ps * dt
+        )
+        F = (j00, j01, c0, j10, j11, c1, 0.0, 0.0, 1.0)
+        Q = (q00, q01, 0.0, q01, q11, 0.0, 0.0, 0.0, cfg.height_noise_m2ps * dt)
+        return (p.range_m, p.azimuth_rad, h), F, Q
+
+    def _transition_few(self, tracks: list[_Track], step: FlowStep, altitude_m, sigma, dt):
+        """``(X1, F, Q, valid, rates)`` of a few tracks, one at a time (:meth:`_transition_one`), as lists
+        (of 3-tuples, row-major 9-tuples, bools and rate pairs)."""
+        lo, hi = self._height_limits(step, altitude_m)
+        Q_fb = tuple(self._fallback_noise(dt).ravel().tolist())
+        eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        X1, F, Q, valid, rates = [], [], [], [], []
+        for t in tracks:
+            x = t.x.tolist()
+            one = self._transition_one(x, step, lo, hi, sigma, dt)
+            if one is None:  # fallback: constant velocity at the last flow rates
+                r0, r1 = float(t.rates[0]), float(t.rates[1])
+                X1.append((x[0] + r0 * dt, x[1] + r1 * dt, x[2]))
+                F.append(eye)
+                Q.append(Q_fb)
+                rates.append((r0, r1))
+            else:
+                x1, f, q = one
+                X1.append(x1)
+                F.append(f)
+                Q.append(q)
+                rates.append(((x1[0] - x[0]) / dt, (x1[1] - x[1]) / dt))
+            valid.append(one is not None)
+        return X1, F, Q, valid, rates
 
     def predict(self, tracks: list[_Track], dt: float, previous: Scan, scan: Scan) -> None:
         """Predict every track to this scan's time: the flow where navigation is valid, else fallback."""
         if not tracks:
             return
-        X = np.array([t.x for t in tracks])
-        rates = np.array([t.rates for t in tracks])
-        fX, fF, fQ = self._fallback_transition(X, rates, dt)
-        nav = self._step_nav(previous, scan)
-        if nav is None:
-            valid = np.zeros(len(tracks), bool)
-            X1, F, Q = fX, fF, fQ
+        flow = self.flow_step(previous, scan, dt)
+        if flow is not None and len(tracks) <= _FEW_TRACKS:
+            X1, F, Q, valid, rates = self._transition_few(tracks, flow[0], flow[1], scan.nav_sigma, dt)
+            _predict_few(tracks, X1, F, Q)
         else:
-            X1, F, valid, s1 = self.transition(X, nav, dt)
-            Q = self.process_noise(F, s1, scan.nav_sigma, dt)
-            bad = ~valid
-            if np.any(bad):
-                X1[bad], F[bad], Q[bad] = fX[bad], fF[bad], fQ[bad]
-        new_rates = np.where(valid[:, None], (X1[:, :2] - X[:, :2]) / dt, rates)
-        _batch_predict(tracks, X1, F, Q)
+            X = np.array([t.x for t in tracks])
+            old_rates = np.array([t.rates for t in tracks])
+            X_fb = X.copy()
+            X_fb[:, :2] += old_rates * dt  # fallback: constant velocity at the last flow rates
+            if flow is None:
+                X1, F, Q = X_fb, np.eye(3), self._fallback_noise(dt)
+                valid_np = np.zeros(len(tracks), bool)
+            else:
+                X1, F, valid_np, pred = self.transition(X, *flow)
+                Q = self.process_noise(F, pred, scan.nav_sigma, dt)
+                bad = ~valid_np
+                if np.any(bad):
+                    X1[bad], F[bad], Q[bad] = X_fb[bad], np.eye(3), self._fallback_noise(dt)
+            rates = np.where(valid_np[:, None], (X1[:, :2] - X[:, :2]) / dt, old_rates)
+            valid = valid_np.tolist()
+            _batch_predict(tracks, X1, F, Q)
         for k, t in enumerate(tracks):
-            t.rates = new_rates[k]
+            t.rates = rates[k]
             t.nav_degraded = not valid[k]
 
     def update(self, tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
-        _batch_update(tracks, Z, R)
+        _update(tracks, Z, R)
 
 
 class ConstantVelocityPredictor:
@@ -953,6 +1109,7 @@ class ConstantVelocityPredictor:
 
     def __init__(self, config: ConstantVelocityConfig | None = None) -> None:
         self.config = config or ConstantVelocityConfig()
+        self._transitions: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     def new_state(self, measurement: Measurement) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.config
@@ -964,7 +1121,10 @@ class ConstantVelocityPredictor:
         return x, P
 
     def transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(F, Q)`` for a step of ``dt`` seconds."""
+        """``(F, Q)`` for a step of ``dt`` seconds (built once per distinct ``dt``, read-only)."""
+        cached = self._transitions.get(dt)
+        if cached is not None:
+            return cached
         cfg = self.config
         F = np.eye(4)
         F[0, 2] = F[1, 3] = dt
@@ -974,6 +1134,10 @@ class ConstantVelocityPredictor:
             Q[pos, pos] = q * dt**3 / 3.0
             Q[pos, vel] = Q[vel, pos] = q * dt**2 / 2.0
             Q[vel, vel] = q * dt
+        F.flags.writeable = Q.flags.writeable = False
+        if len(self._transitions) > 16:  # irregular pings: keep the cache small
+            self._transitions.clear()
+        self._transitions[dt] = (F, Q)
         return F, Q
 
     def predict(self, tracks: list[_Track], dt: float, previous: Scan, scan: Scan) -> None:
@@ -986,12 +1150,9 @@ class ConstantVelocityPredictor:
             t.rates = X1[k, 2:4]
 
     def update(self, tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
-        _batch_update(tracks, Z, R)
+        _update(tracks, Z, R)
         for t in tracks:
             t.rates = t.x[2:4]
-
-
-_HEIGHT_STEP_M = 1e-3
 
 
 # --------------------------------------------------------------------------------------------
@@ -1162,8 +1323,8 @@ class Tracker:
                 t.age += 1
         tracks = self._tracks
         if tracks:
-            X = np.array([t.x[:2] for t in tracks])  # H x, H = [I 0]
-            S_all = np.array([t.P[:2, :2] for t in tracks])  # H P Hᵀ
+            X = np.array([t.x for t in tracks])[:, :2]  # H x, H = [I 0]
+            S_all = np.array([t.P for t in tracks])[:, :2, :2]  # H P Hᵀ
         else:
             X, S_all = np.zeros((0, 2)), np.zeros((0, 2, 2))
         fov = scan.field_of_view
@@ -1171,11 +1332,14 @@ class Tracker:
             for t, ok in zip(tracks, fov.contains(X[:, 0], X[:, 1]).tolist(), strict=True):
                 t.left_view = not ok
         active_idx = [k for k, t in enumerate(tracks) if not t.left_view]
-        active = [tracks[k] for k in active_idx]
-        z_pred, S_pred = X[active_idx], S_all[active_idx]
+        if len(active_idx) == len(tracks):
+            active, z_pred, S_pred = tracks, X, S_all
+        else:
+            active = [tracks[k] for k in active_idx]
+            z_pred, S_pred = X[active_idx], S_all[active_idx]
 
         meas = scan.measurements
-        z = np.array([mm.z for mm in meas]) if meas else np.zeros((0, 2))
+        z = np.array([(mm.range_m, mm.azimuth_rad) for mm in meas]) if meas else np.zeros((0, 2))
         R = np.array([mm.covariance for mm in meas]) if meas else np.zeros((0, 2, 2))
         assoc = self.associator.associate(z_pred, S_pred, z, R)
 

@@ -1,0 +1,247 @@
+"""The tracker's plain-float paths (few tracks) against the batched numpy ones they duplicate.
+
+For a few tracks the tracker evaluates the flow, its Jacobian, the process noise and the Kalman
+equations track by track in plain floats (numpy's per-call cost dominates there); above
+``tracking._FEW_TRACKS`` it runs one vectorised pass. Both are the same equations: every pair is checked
+here on random inputs, to rounding, including the cases where the flow has no solution.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.common import geometry as g
+from services.obstacle_tracker import tracking
+from services.obstacle_tracker.flow import (
+    NavKinematics,
+    flow_step,
+    predict_polar,
+    predict_polar_one,
+    predict_polar_step,
+)
+from services.obstacle_tracker.tracking import (
+    ConstantVelocityPredictor,
+    NavAidedPredictor,
+    NavUncertainty,
+    Scan,
+)
+
+
+def _random_nav(rng, altitude_max_m: float = 20.0) -> NavKinematics:
+    return NavKinematics(
+        roll=rng.uniform(-0.3, 0.3),
+        pitch=rng.uniform(-0.3, 0.3),
+        yaw=rng.uniform(-np.pi, np.pi),
+        omega_body=rng.uniform(-0.4, 0.4, 3),
+        velocity_body=np.array([rng.uniform(0.2, 2.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3)]),
+        altitude_m=rng.uniform(2.0, altitude_max_m),
+    )
+
+
+def _random_mount(rng) -> g.SonarMount:
+    return g.SonarMount(
+        tilt_rad=np.deg2rad(rng.uniform(10.0, 40.0)),
+        lever_arm_m=tuple(rng.uniform(-1.0, 1.0, 3).tolist()),
+        yaw_rad=rng.uniform(-0.05, 0.05),
+        roll_rad=rng.uniform(-0.05, 0.05),
+    )
+
+
+# ---- geometry twins --------------------------------------------------------------------------
+
+
+def test_scalar_sonar_geometry_twins_agree_with_numpy():
+    rng = np.random.default_rng(11)
+    n_invalid = 0
+    for _ in range(300):
+        a, e = rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8)
+        u, u_a, u_e = g.ray_frame_fast(a, e)
+        du_da, du_de = g.ray_direction_derivatives(a, e)
+        np.testing.assert_allclose(u, g.ray_direction(a, e), atol=1e-15)
+        np.testing.assert_allclose(u_a, du_da, atol=1e-15)
+        np.testing.assert_allclose(u_e, du_de, atol=1e-15)
+        xyz = rng.normal(size=3) * rng.uniform(0.5, 30.0)
+        np.testing.assert_allclose(
+            g.sonar_xyz_to_polar_fast(tuple(xyz)), g.sonar_xyz_to_polar(xyz), atol=1e-14
+        )
+        np.testing.assert_allclose(
+            np.reshape(g.sonar_polar_jacobian_fast(tuple(xyz)), (3, 3)),
+            g.sonar_polar_jacobian(xyz),
+            rtol=1e-13,
+        )
+        R = g.rotation_zyx(*rng.uniform(-0.5, 0.5, 3)) @ g.rot_y(-rng.uniform(0.1, 0.7))
+        r, depth = rng.uniform(0.5, 30.0), rng.uniform(-2.0, 15.0)
+        e_np, ok = g.elevation_on_plane(r, a, R, depth)
+        e_f = g.elevation_on_plane_fast(r, a, tuple(R[2]), depth)
+        assert bool(ok) == (not math.isnan(e_f))
+        if ok:
+            assert e_f == pytest.approx(float(e_np), abs=1e-13)
+        else:
+            n_invalid += 1
+    assert 30 < n_invalid < 270  # both outcomes were exercised
+
+
+# ---- the flow --------------------------------------------------------------------------------
+
+
+def _rk4(m, omega, v, dt, n_steps):
+    """Plain RK4 of paper eq. 7, ``ṁ = -ω × m - v``, on one point (independent of flow.FlowStep)."""
+
+    def f(x):
+        return -np.cross(omega, x) - v
+
+    h = dt / n_steps
+    for _ in range(n_steps):
+        k1 = f(m)
+        k2 = f(m + 0.5 * h * k1)
+        k3 = f(m + 0.5 * h * k2)
+        k4 = f(m + h * k3)
+        m = m + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return m
+
+
+@pytest.mark.parametrize("n_steps", [1, 3])
+def test_flow_step_is_the_rk4_map_in_the_sonar_frame(n_steps):
+    rng = np.random.default_rng(12 + n_steps)
+    for _ in range(50):
+        nav, mount = _random_nav(rng), _random_mount(rng)
+        dt = rng.uniform(-0.3, 0.5)
+        step = flow_step(nav, mount, dt, n_steps)
+        s = rng.normal(size=3) * 5.0
+        m = mount.lever_arm + mount.rotation @ s
+        m1 = _rk4(m, nav.omega_body, nav.velocity_body, dt, n_steps)
+        s1_rk4 = mount.rotation.T @ (m1 - mount.lever_arm)
+        np.testing.assert_allclose(step.M_np @ s + step.c_np, s1_rk4, atol=1e-12)
+        R_ws = nav.rotation @ mount.rotation
+        np.testing.assert_allclose(step.R_ws_np, R_ws, atol=1e-15)
+        assert step.down_sonar == pytest.approx(R_ws[2], abs=1e-15)
+        assert step.depth_m == pytest.approx(nav.altitude_m - (nav.rotation @ mount.lever_arm)[2], abs=1e-12)
+
+
+def test_predict_polar_one_equals_the_vectorised_prediction():
+    rng = np.random.default_rng(13)
+    n_valid = n_invalid = 0
+    for _ in range(40):
+        nav, mount = _random_nav(rng), _random_mount(rng)
+        step = flow_step(nav, mount, rng.uniform(0.05, 0.3), int(rng.integers(1, 3)))
+        d = rng.uniform(1.0, 40.0, 8)
+        a = rng.uniform(-0.6, 0.6, 8)
+        h = rng.uniform(-0.5, 1.5, 8)
+        batch = predict_polar_step(d, a, step, h)
+        for k in range(8):
+            one = predict_polar_one(float(d[k]), float(a[k]), step, float(h[k]))
+            if not batch.valid[k]:
+                assert one is None
+                n_invalid += 1
+                continue
+            n_valid += 1
+            assert (one.range_m, one.azimuth_rad, one.elevation_rad) == pytest.approx(
+                (batch.range_m[k], batch.azimuth_rad[k], batch.elevation_rad[k]), abs=1e-12
+            )
+            np.testing.assert_allclose(one.position_sonar, batch.position_sonar[k], atol=1e-12)
+            np.testing.assert_allclose(
+                np.reshape(one.jacobian, (2, 2)), batch.jacobian[k], rtol=1e-10, atol=1e-12
+            )
+            np.testing.assert_allclose(one.jacobian_sonar, batch.jacobian_sonar[k], rtol=1e-12, atol=1e-14)
+            light = predict_polar_one(float(d[k]), float(a[k]), step, float(h[k]), jacobian=False)
+            assert light.range_m == one.range_m and light.jacobian is None
+    assert n_valid > 60 and n_invalid > 20
+
+
+def test_predict_polar_keeps_its_public_form():
+    """``predict_polar`` (nav, mount, dt) is ``flow_step`` + ``predict_polar_step``, value for value."""
+    rng = np.random.default_rng(14)
+    nav, mount = _random_nav(rng), _random_mount(rng)
+    d, a = rng.uniform(3.0, 20.0, 5), rng.uniform(-0.4, 0.4, 5)
+    p = predict_polar(d, a, nav, mount, 0.2, 0.3, 2)
+    q = predict_polar_step(d, a, flow_step(nav, mount, 0.2, 2), 0.3)
+    for name in ("range_m", "azimuth_rad", "elevation_rad", "jacobian", "valid"):
+        np.testing.assert_array_equal(getattr(p, name), getattr(q, name))
+
+
+# ---- the filters -----------------------------------------------------------------------------
+
+
+def _tracks_for(predictor, rng, n, mount=None):
+    tracks = []
+    for i in range(n):
+        A = rng.normal(size=(3, 3)) * 0.05
+        if predictor.model == "nav_aided":
+            x = np.array([rng.uniform(3.0, 12.0), rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.8)])
+            P = A @ A.T + np.diag([1e-4, 1e-5, 0.1])
+        else:
+            x = np.array([rng.uniform(3.0, 12.0), rng.uniform(-0.4, 0.4), rng.normal(), rng.normal() * 0.1])
+            B = rng.normal(size=(4, 4)) * 0.05
+            P = B @ B.T + np.diag([1e-4, 1e-5, 0.5, 0.05])
+        t = tracking._Track(i, x, P)
+        t.rates = rng.normal(size=2) * 0.1
+        tracks.append(t)
+    if predictor.model == "nav_aided":
+        tracks[0].x[0] = 0.3  # too close for the seafloor: no flow solution (fallback)
+    return tracks
+
+
+def _copy(tracks):
+    return [
+        tracking._Track(t.track_id, t.x.copy(), t.P.copy(), rates=np.array(t.rates, float)) for t in tracks
+    ]
+
+
+def _assert_same_tracks(few, batched):
+    """Equal to rounding. ``F``'s height column is a 1 mm difference of two predicted ranges (m): the
+    ~1e-15 m by which the two forms' sums round apart become ~1e-12 there, relative ~1e-10 in the
+    covariance terms it feeds; rtol 1e-8 (filterpy's own check uses 1e-9 on one form against itself)."""
+    for a, b in zip(few, batched, strict=True):
+        np.testing.assert_allclose(a.x, b.x, rtol=1e-11, atol=1e-13)
+        np.testing.assert_allclose(a.P, b.P, rtol=1e-8, atol=1e-15)
+        for name in ("x_prior", "P_prior", "F", "Q"):
+            if getattr(b, name) is not None:
+                np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-8, atol=1e-15)
+        np.testing.assert_allclose(
+            np.asarray(a.rates, float), np.asarray(b.rates, float), rtol=1e-10, atol=1e-14
+        )
+        assert a.nav_degraded == b.nav_degraded
+
+
+@pytest.mark.parametrize("with_nav", ["both pings", "previous missing", "none now"])
+def test_nav_aided_few_track_predict_equals_the_batched_one(monkeypatch, with_nav):
+    rng = np.random.default_rng(15)
+    degraded = []  # the flow had no solution: fallback (both branches must run)
+    for _ in range(10):
+        mount = _random_mount(rng)
+        predictor = NavAidedPredictor(mount)
+        nav0, nav1 = _random_nav(rng, altitude_max_m=4.0), _random_nav(rng, altitude_max_m=4.0)
+        prev = Scan(0, (), None if with_nav == "previous missing" else nav0)
+        scan = Scan(
+            100_000_000, (), None if with_nav == "none now" else nav1, NavUncertainty(0.03, 0.004, 0.1, 0.01)
+        )
+        tracks = _tracks_for(predictor, rng, 5)
+        few, batched = _copy(tracks), _copy(tracks)
+        monkeypatch.setattr(tracking, "_FEW_TRACKS", 8)
+        predictor.predict(few, 0.1, prev, scan)
+        monkeypatch.setattr(tracking, "_FEW_TRACKS", 0)
+        predictor.predict(batched, 0.1, prev, scan)
+        _assert_same_tracks(few, batched)
+        degraded += [t.nav_degraded for t in few]
+    assert all(degraded) if with_nav == "none now" else 0 < sum(degraded) < 0.7 * len(degraded)
+
+
+@pytest.mark.parametrize("model", ["nav_aided", "constant_velocity"])
+def test_few_track_update_equals_the_batched_one(monkeypatch, model):
+    rng = np.random.default_rng(16)
+    predictor = NavAidedPredictor(_random_mount(rng)) if model == "nav_aided" else ConstantVelocityPredictor()
+    for _ in range(10):
+        tracks = _tracks_for(predictor, rng, 6)
+        Z = np.array([t.x[:2] + rng.normal(size=2) * [0.05, 0.01] for t in tracks])
+        R = np.array([np.diag(rng.uniform([1e-4, 1e-6], [1e-3, 1e-5])) for _ in tracks])
+        R[:, 0, 1] = R[:, 1, 0] = 1e-6
+        few, batched = _copy(tracks), _copy(tracks)
+        monkeypatch.setattr(tracking, "_FEW_TRACKS", 8)
+        predictor.update(few, Z, R)
+        monkeypatch.setattr(tracking, "_FEW_TRACKS", 0)
+        predictor.update(batched, Z, R)
+        _assert_same_tracks(few, batched)
+        assert not np.allclose(few[1].x, tracks[1].x)  # the update moved the state
