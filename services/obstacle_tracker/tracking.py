@@ -644,10 +644,19 @@ class GlobalNearestNeighbour:
         n, m = len(z_pred), len(z)
         if n == 0 or m == 0:
             return Association((), np.zeros((n, m)), tuple(range(n)), tuple(range(m)))
-        d2 = mahalanobis_d2(np.asarray(z_pred), np.asarray(S_pred), np.asarray(z), np.asarray(R))
-        ok = np.isfinite(d2) & (d2 <= self.gate_chi2)
-        pairs = _distinct_row_minima(d2, ok)
+        z_pred, S_pred, z, R = np.asarray(z_pred), np.asarray(S_pred), np.asarray(z), np.asarray(R)
+        if n * m <= _FEW_PAIRS:  # plain floats: numpy's per-call cost outweighs a few pairs' arithmetic
+            d2_rows = _mahalanobis_d2_few(z_pred.tolist(), S_pred.tolist(), z.tolist(), R.tolist())
+            d2 = np.array(d2_rows)
+            pairs = _distinct_row_minima_few(d2_rows, self.gate_chi2)
+            ok = None
+        else:
+            d2 = mahalanobis_d2(z_pred, S_pred, z, R)
+            ok = np.isfinite(d2) & (d2 <= self.gate_chi2)
+            pairs = _distinct_row_minima(d2, ok)
         if pairs is None:
+            if ok is None:
+                ok = np.isfinite(d2) & (d2 <= self.gate_chi2)
             pairs = self._by_clusters(d2, ok)
         pairs.sort()
         taken_t = {i for i, _ in pairs}
@@ -707,6 +716,42 @@ def _distinct_row_minima(d2: np.ndarray, ok: np.ndarray) -> list[tuple[int, int]
     return list(zip(rows, cols, strict=True))
 
 
+_FEW_PAIRS = 64  # up to this many track-detection pairs, the association's d² and row minima in plain floats
+
+
+def _mahalanobis_d2_few(z_pred: list, S_pred: list, z: list, R: list) -> list[list[float]]:
+    """:func:`mahalanobis_d2` in plain floats, nested lists in and out (a few tracks and detections);
+    ``inf`` where ``S_i + R_j`` is singular."""
+    out = []
+    for (p0, p1), S in zip(z_pred, S_pred, strict=True):
+        (s00, s01), (s10, s11) = S
+        row = []
+        for (z0, z1), ((r00, r01), (r10, r11)) in zip(z, R, strict=True):
+            a, b, c = s00 + r00, 0.5 * ((s01 + r01) + (s10 + r10)), s11 + r11
+            det = a * c - b * b
+            y0, y1 = z0 - p0, z1 - p1
+            row.append((c * y0 * y0 - 2.0 * b * y0 * y1 + a * y1 * y1) / det if det != 0.0 else math.inf)
+        out.append(row)
+    return out
+
+
+def _distinct_row_minima_few(d2: list[list[float]], gate: float) -> list[tuple[int, int]] | None:
+    """:func:`_distinct_row_minima` on nested lists, the gate ``d² <= gate`` applied here."""
+    pairs = []
+    taken = set()
+    for i, row in enumerate(d2):
+        best, best_j = math.inf, -1
+        for j, v in enumerate(row):
+            if v <= gate and v < best:  # the first of equal minima, as numpy's argmin
+                best, best_j = v, j
+        if best_j >= 0:
+            if best_j in taken:
+                return None
+            taken.add(best_j)
+            pairs.append((i, best_j))
+    return pairs
+
+
 def _clusters(ok: np.ndarray) -> list[tuple[list[int], list[int]]]:
     """Connected components of the bipartite gate graph ``ok (n, m)`` that hold at least one pair:
     ``(track indices, measurement indices)`` each."""
@@ -720,11 +765,15 @@ def _clusters(ok: np.ndarray) -> list[tuple[list[int], list[int]]]:
         return x
 
     ti, mj = np.nonzero(ok)
+    lone = (ok.sum(axis=1)[ti] == 1) & (ok.sum(axis=0)[mj] == 1)  # a pair that is a cluster on its own
+    groups: dict[int, tuple[list[int], list[int]]] = {  # keyed -1 - i: apart from the union-find roots
+        -1 - i: ([i], [j]) for i, j in zip(ti[lone].tolist(), mj[lone].tolist(), strict=True)
+    }
+    ti, mj = ti[~lone], mj[~lone]
     for i, j in zip(ti.tolist(), mj.tolist(), strict=True):
         a, b = find(i), find(n + j)
         if a != b:
             parent[a] = b
-    groups: dict[int, tuple[list[int], list[int]]] = {}
     for i in sorted(set(ti.tolist())):
         groups.setdefault(find(i), ([], []))[0].append(i)
     for j in sorted(set(mj.tolist())):
@@ -764,10 +813,11 @@ class _Track:
 
 # Up to this many tracks the filters work track by track in plain floats (the nav-aided flow,
 # Jacobian and process noise by flow.predict_polar_one; the Kalman update by _update_one); above it, in
-# one vectorised numpy pass over all tracks, whose tens of numpy calls cost more than the arithmetic
-# below ~10 tracks. The two forms are the same equations and agree to rounding
-# (tests/unit/test_tracking_fast_path.py); the threshold comes from bench/bench_tracking.py.
-_FEW_TRACKS = 8
+# one vectorised numpy pass over all tracks. Measured on the 2-core VM (bench/bench_tracking.py and
+# timeit): the vectorised nav-aided prediction costs ~0.5-0.8 ms a ping whatever the count (its ~60
+# numpy calls) plus a few us a track, the plain-float one ~30-40 us a track, so they cross near 20.
+# The two forms are the same equations and agree to rounding (tests/unit/test_tracking_fast_path.py).
+_FEW_TRACKS = 20
 
 
 def _batch_predict(tracks: list[_Track], X1: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:

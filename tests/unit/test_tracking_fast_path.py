@@ -245,3 +245,29 @@ def test_few_track_update_equals_the_batched_one(monkeypatch, model):
         predictor.update(batched, Z, R)
         _assert_same_tracks(few, batched)
         assert not np.allclose(few[1].x, tracks[1].x)  # the update moved the state
+
+
+def test_few_pair_association_equals_the_numpy_one(monkeypatch):
+    """Gated global nearest neighbour with d² and row minima in plain floats (a few pairs) against the
+    numpy path, on crowded random scenes (shared nearest detections, unassigned on both sides)."""
+    rng = np.random.default_rng(17)
+    gnn = tracking.GlobalNearestNeighbour(tracking.chi2_gate_2dof(0.99))
+    n_conflicts = 0
+    for _ in range(200):
+        n, m = int(rng.integers(1, 7)), int(rng.integers(1, 7))
+        z_pred = rng.uniform([8.0, -0.05], [8.3, 0.05], (n, 2))
+        z = rng.uniform([8.0, -0.05], [8.3, 0.05], (m, 2))
+        S = np.array([np.diag(rng.uniform([1e-3, 1e-5], [4e-3, 4e-5])) for _ in range(n)])
+        R = np.array([np.diag([4e-4, 1e-5])] * m)
+        R[:, 0, 1] = R[:, 1, 0] = 2e-6
+        monkeypatch.setattr(tracking, "_FEW_PAIRS", 64)
+        few = gnn.associate(z_pred, S, z, R)
+        monkeypatch.setattr(tracking, "_FEW_PAIRS", 0)
+        ref = gnn.associate(z_pred, S, z, R)
+        np.testing.assert_allclose(few.d2, ref.d2, rtol=1e-12)
+        assert few.pairs == ref.pairs
+        assert few.unassigned_tracks == ref.unassigned_tracks
+        assert few.unassigned_measurements == ref.unassigned_measurements
+        ok = ref.d2 <= gnn.gate_chi2
+        n_conflicts += tracking._distinct_row_minima(ref.d2, ok) is None
+    assert n_conflicts > 20  # the cluster solver ran behind both
