@@ -67,6 +67,7 @@ def bench_detection() -> None:
     cv2.setNumThreads(1)
     rng = np.random.default_rng(0)
     cfg = DetectorConfig()
+    tiles_cfg = DetectorConfig(centroid="tiles")
     th, tw = cfg.tile_rows, cfg.tile_cols
     print(f"detector, tiles {cfg.tile_rows}x{cfg.tile_cols}, one core; budget {BUDGET_MS:.1f} ms/frame")
     cases = [
@@ -78,12 +79,14 @@ def bench_detection() -> None:
         codes = np.clip(np.round(20 * np.log10(amp) * 255 / 80 + 120), 0, 255).astype(np.uint8)
         n_det = len(detect_targets(amp, r0, r1, az, cfg).detections)
         t_det = best_of(lambda amp=amp, r0=r0, r1=r1, az=az: detect_targets(amp, r0, r1, az, cfg))
+        t_tiles = best_of(lambda amp=amp, r0=r0, r1=r1, az=az: detect_targets(amp, r0, r1, az, tiles_cfg))
         t_lin = best_of(lambda codes=codes: to_linear_amplitude(codes, "log_db", 80.0))
         t_loop = best_of(lambda amp=amp: tile_ratios_loop(amp, th, tw), repeat=3, number=3)
         verdict = "OK" if t_det * 1e3 <= BUDGET_MS else "OVER BUDGET"
         print(
             f"  {name}: detect {t_det * 1e3:.3f} ms/frame ({1 / t_det:,.0f} frames/s, {n_det} detections) "
-            f"[{verdict}]; + log-dB->linear {t_lin * 1e3:.3f} ms; per-tile loop (ratios only) "
+            f"[{verdict}] (centroid='{cfg.centroid}'; 'tiles' {t_tiles * 1e3:.3f} ms); "
+            f"+ log-dB->linear {t_lin * 1e3:.3f} ms; per-tile loop (ratios only) "
             f"{t_loop * 1e3:.2f} ms -> vectorised full detection is {t_loop / t_det:.0f}x faster"
         )
 

@@ -86,12 +86,33 @@ def test_bright_target_is_detected_at_its_place():
     assert det.area_m2 == pytest.approx(det.area_tiles * 64 * per_sample, rel=0.05)
 
 
+def test_excess_centroid_finds_the_echo_not_the_middle_of_its_tiles():
+    """A small echo off the middle of its tiles: the tile centroid is pulled towards the tiles' middle by
+    the background speckle inside them; the default ('excess') centroid is not, and it jitters less."""
+    errors = {"excess": [], "tiles": []}
+    for seed in range(20):
+        rng = np.random.default_rng(40 + seed)
+        img = _speckle(rng)
+        r0, c0 = 601 + seed % 4, 9 + seed % 3  # near one corner of the tile rows 600..607, beams 8..15
+        img[r0 : r0 + 3, c0 : c0 + 2] *= 12.0
+        for mode in errors:
+            found = detect_targets(img, R_MIN, R_MAX, AZ, DetectorConfig(centroid=mode)).detections
+            det = min(found, key=lambda d: abs(d.row - r0) + abs(d.col - c0))
+            errors[mode].append((det.row - (r0 + 1.0), det.col - (c0 + 0.5)))
+    rms = {mode: np.sqrt(np.mean(np.square(e), axis=0)) for mode, e in errors.items()}
+    assert np.all(rms["excess"] < 0.5), rms  # rows, columns (pixels)
+    assert np.all(rms["excess"] < 0.5 * rms["tiles"]), rms
+    det = detect_targets(img, R_MIN, R_MAX, AZ).detections[0]
+    assert det.azimuth_rad == pytest.approx(float(np.interp(det.col, np.arange(N_BEAMS), AZ)), abs=1e-9)
+    assert det.range_m == pytest.approx(float(range_of_row(det.row, R_MIN, R_MAX, N_RANGES)), abs=1e-9)
+
+
 def test_centre_of_mass_is_amplitude_weighted_across_connected_tiles():
     rng = np.random.default_rng(3)
     img = _speckle(rng)
     img[400:424, 8:16] *= 10.0  # three tiles in range, fully bright: smooth inside, edges at the borders
     img[396:428, 8:16] = np.where(np.arange(396, 428)[:, None] % 8 < 4, 20.0, 0.5) * img[396:428, 8:16]
-    result = detect_targets(img, R_MIN, R_MAX, AZ, DetectorConfig(direction="above"))
+    result = detect_targets(img, R_MIN, R_MAX, AZ, DetectorConfig(direction="above", centroid="tiles"))
     det = max(result.detections, key=lambda d: d.area_tiles)
     block = img[392:432, 8:16]
     rows = np.arange(392, 432)[:, None]
