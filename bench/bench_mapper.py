@@ -7,7 +7,10 @@ OpenCV runs on the calling thread anyway, so this changes nothing but rules it o
 with the baskets in view and not, and their true poses. Prints frames/s of
 ``highlight.extract_scanline`` (vectorised) and of ``highlight_reference.extract_scanline_reference``
 (one beam at a time), their ratio, and PASS/FAIL against the floors (5,000 frames/s on one core, at least
-20x the reference). Exits 1 only if the two disagree on a frame (a correctness failure).
+20x the reference). Where numba is installed, the core runs steps 3-8 in its compiled twin
+(``highlight_kernel``); then the numpy core (``highlight.use_compiled_kernel(False)``) is timed too, in
+the same interleaved rounds, and must give the same bits. Exits 1 only if the paths disagree on a frame
+(a correctness failure).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.common.geometry import rotation_zyx  # noqa: E402
-from services.seafloor_mapper.highlight import extract_scanline  # noqa: E402
+from services.seafloor_mapper.highlight import extract_scanline, use_compiled_kernel  # noqa: E402
 from services.seafloor_mapper.highlight_reference import extract_scanline_reference  # noqa: E402
 from services.sensor_bridge.sim import Simulation  # noqa: E402
 
@@ -85,6 +88,18 @@ def seconds_per_frame(fn, args: list[tuple], rounds: int) -> float:
     return best
 
 
+def same_bits(a, b) -> bool:
+    """Every field of two scan lines equal, arrays in dtype, shape and value."""
+    for name in a.__dataclass_fields__:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray):
+            if not (x.dtype == y.dtype and x.shape == y.shape and np.array_equal(x, y)):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60, help="distinct frames timed")
@@ -94,8 +109,17 @@ def main() -> int:
     cv2.setNumThreads(1)
     args = frames(args_ns.frames)
 
+    compiled = use_compiled_kernel()
+
+    def numpy_core(*a):
+        use_compiled_kernel(False)
+        try:
+            return extract_scanline(*a)
+        finally:
+            use_compiled_kernel(compiled)
+
     points = 0
-    for a in args:  # correctness first: the two must agree on every frame
+    for a in args:  # correctness first: the paths must agree on every frame
         fast, ref = extract_scanline(*a), extract_scanline_reference(*a)
         points += len(fast)
         if not (
@@ -105,11 +129,18 @@ def main() -> int:
         ):
             print("FAIL: vectorised and reference scan lines differ", file=sys.stderr)
             return 1
+        if compiled and not same_bits(fast, numpy_core(*a)):
+            print("FAIL: compiled kernel and numpy core scan lines differ", file=sys.stderr)
+            return 1
 
-    t_fast, t_ref = np.inf, np.inf
-    for _ in range(args_ns.rounds):  # interleaved so that both see the same machine load
+    t_fast, t_ref, t_np = np.inf, np.inf, np.inf
+    for _ in range(args_ns.rounds):  # interleaved so that all see the same machine load
         t_fast = min(t_fast, seconds_per_frame(extract_scanline, args, 5))
         t_ref = min(t_ref, seconds_per_frame(extract_scanline_reference, args, 1))
+        if compiled:
+            use_compiled_kernel(False)
+            t_np = min(t_np, seconds_per_frame(extract_scanline, args, 5))
+            use_compiled_kernel(True)
     fps, fps_ref = 1.0 / t_fast, 1.0 / t_ref
     ratio = t_ref / t_fast
     print(
@@ -120,9 +151,15 @@ def main() -> int:
     print(
         f"seafloor mapper, 512 x 96 DIDSON wave-basin frames: {len(args)} frames, {points} points, one core"
     )
-    print(f"  vectorised extract_scanline        {1e6 * t_fast:8.1f} us/frame  {fps:9.0f} frames/s")
-    print(f"  per-column reference               {1e6 * t_ref:8.1f} us/frame  {fps_ref:9.0f} frames/s")
-    print(f"  ratio reference / vectorised       {ratio:8.1f}x")
+    path = "compiled kernel (numba)" if compiled else "vectorised numpy core  "
+    print(f"  extract_scanline, {path}  {1e6 * t_fast:8.1f} us/frame  {fps:9.0f} frames/s")
+    if compiled:
+        print(f"  extract_scanline, numpy core only     {1e6 * t_np:8.1f} us/frame  {1 / t_np:9.0f} frames/s")
+        print(f"  ratio numpy core / compiled        {t_np / t_fast:8.1f}x (same bits on every frame)")
+    else:
+        print("  (numba not installed: the compiled kernel is not timed)")
+    print(f"  per-column reference                  {1e6 * t_ref:8.1f} us/frame  {fps_ref:9.0f} frames/s")
+    print(f"  ratio reference / extract_scanline {ratio:8.1f}x")
     verdict = "PASS" if fps >= FLOOR_FPS else f"FAIL (misses by {FLOOR_FPS / fps:.2f}x)"
     print(f"  floor >= {FLOOR_FPS:.0f} frames/s on one core: {verdict}")
     verdict = "PASS" if ratio >= FLOOR_RATIO else f"FAIL (misses by {FLOOR_RATIO / ratio:.2f}x)"

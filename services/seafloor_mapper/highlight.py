@@ -74,11 +74,18 @@ index each through a strided view of the image (a padded copy only when a window
 first or last row). Equations 9-11 run on the image's own dtype and in the order the per-column reference
 ``highlight_reference.extract_scanline_reference`` uses, which tests/unit/test_highlight.py checks this
 against. Nothing here imports the transport.
+
+Where numba is installed (not a declared dependency), steps 3-8 run instead in its compiled twin,
+``highlight_kernel.scanline`` (one beam at a time, about 2.4x faster per frame in bench_mapper.py), which
+gives the same bits as the numpy code here (tests/unit/test_highlight_kernel.py); frames it does not
+decide (a NaN in eq. 9) come back here. ``use_compiled_kernel(False)`` or ``FLSIGHT_MAPPER_KERNEL=numpy``
+switches it off.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -278,8 +285,9 @@ class _FanTable:
     sample_offsets: (
         dict  # K -> (M + 1, K) int: [c, k] = ((k·c) // K)·N, the flat offset of sample k of c rows
     )
-    strided_offsets: dict  # (n, stride) -> (n,) int 0, stride, 2·stride, …
+    offsets: dict  # (n, stride, start) -> (n,) int start, start + stride, start + 2·stride, …
     range_min_m: float
+    range_max_m: float
     eps_r: float  # m per row
     n_rows: int
 
@@ -300,10 +308,10 @@ class _SampleOffsets(dict):
 
 
 class _StridedOffsets(dict):
-    """``offsets[n, stride]`` = ``arange(n) * stride`` (read-only), made on first use."""
+    """``offsets[n, stride, start]`` = ``arange(n) * stride + start`` (read-only), made on first use."""
 
-    def __missing__(self, key: tuple[int, int]) -> np.ndarray:
-        v = np.arange(key[0]) * key[1]
+    def __missing__(self, key: tuple[int, int, int]) -> np.ndarray:
+        v = np.arange(key[0]) * key[1] + key[2]
         v.setflags(write=False)
         self[key] = v
         return v
@@ -355,8 +363,9 @@ def _fan_table(azimuths_rad, n_rows: int, n_cols: int, range_min_m, range_max_m,
         columns=np.arange(n_cols),
         row_index=np.arange(n_rows, dtype=np.float64)[:, None],
         sample_offsets=_SampleOffsets(n_rows, n_cols),
-        strided_offsets=_StridedOffsets(),
+        offsets=_StridedOffsets(),
         range_min_m=r0,
+        range_max_m=r1,
         eps_r=(r1 - r0) / n_rows,
         n_rows=n_rows,
     )
@@ -484,15 +493,24 @@ def extract_scanline(
     #    steepest ray of each beam (sonar frame), on which the points are put
     r_e, u_steep = fan.region.steepest_rays(h_s, R_ws)
     r_emin = r_e[0]
+    if _kernel_enabled() and image.dtype.char in "fd":  # steps 3-8 compiled, one beam at a time
+        line = _extract_compiled(image, fan, cfg, nf, r_e, u_steep, h_s, R_bs, lever, R_wb, p)
+        if line is not None:
+            return line
 
     # 3. S1 / S2 per column (eq. 7-8); row of range r is (r - r_min)/ε_r - 0.5 (geometry.row_of_range).
     #    Beams whose steepest ray never meets the seafloor (r_emin = inf) have no S1 and no S2.
     inv_eps = 1.0 / fan.eps_r
     shift = fan.range_min_m * inv_eps + 0.5
-    rows_e = r_e * inv_eps
+    # seafloor (3, N): row and range of r_emin and height 0, the seafloor points of step 8; its rows_e
+    # view (rows 0 and 3) holds the rows of r_emin and r_emax
+    buf = np.zeros((4, N))
+    rows_e, seafloor = buf[::3], buf[:3]
+    np.multiply(r_e, inv_eps, out=rows_e)
     rows_e -= shift
     np.minimum(rows_e, float(M + 1), out=rows_e)  # inf -> M + 1
     row_emin = rows_e[0]
+    buf[1] = r_emin
     # the two even samples of step 4, one per column: first[0] / count[0] the first row and the number of
     # rows of S2 (s2_first … min(r_emax row, M - 1)), first[1] / count[1] of the water column (nf …
     # min(s2_first, M) - 1)
@@ -514,11 +532,7 @@ def extract_scanline(
     # 4. brightness threshold: percentile of an even sample of each beam's S2 rows (paper IV-A), above
     #    the water column's noise; rows first + (k·count) // K, k = 0 … K-1, flat index row·N + col.
     if n_usable == 0:
-        raise MapperInputError(
-            "no_seafloor_highlight",
-            f"no beam has {cfg.min_s2_rows} rows of its effective region inside the window "
-            f"(sonar {h_s:.2f} m above the seafloor; window {range_min_m}-{range_max_m} m)",
-        )
+        raise _no_usable_s2(cfg, h_s, fan)
     fci = fc.astype(np.intp)
     base = fci[0] * N  # (2, N) flat index of each sample's first row
     base += fan.columns
@@ -544,8 +558,8 @@ def extract_scanline(
     threshold = max(float(sample[k_th]) * cfg.threshold_scale, floor)
     dark_level = max(cfg.dark_fraction * threshold, noise_dark)
     if not threshold > 0.0:
-        raise MapperInputError("no_seafloor_highlight", "the effective region S2 is dark (threshold 0)")
-    line = _ScanLine(fan, cfg, nf, R_bs, lever, R_wb, p, r_e, row_emin, u_steep, threshold, h_s)
+        raise MapperInputError("no_seafloor_highlight", _DARK_S2)
+    line = _ScanLine(fan, cfg, nf, R_bs, lever, R_wb, p, r_e, seafloor, u_steep, threshold, h_s)
 
     # 5. strongest rising edge among S1 rows at least min_height_m up the steepest ray (eq. 9)
     L = cfg.edge_filter_rows
@@ -581,11 +595,11 @@ def extract_scanline(
     Lp, G = cfg.plateau_rows, cfg.front_search_rows
     top, bottom = max(G - r0, 0), max(r1 + Lp - (M - 1), 0)
     src = image if not (top or bottom) else np.pad(image, ((top, bottom), (0, 0)), mode="edge")
-    src_flat = src.reshape(-1)
     start = i_star - (G - top)  # padded row of block column 0 (row i* - G)
     start *= N
     start += fan.columns
-    block = _column_windows(src_flat, N, G + Lp + 2)[start]  # rows i*-G … i*+Lp+1
+    W = G + Lp + 2
+    block = _column_windows(src.reshape(-1), N, W)[start]  # (N, W) rows i*-G … i*+Lp+1, contiguous
 
     # ... accepted when the highlight behind it is as bright as S2's (RMS of plateau_rows rows after i*)
     plateau = np.square(block[:, G + 1 : G + 1 + Lp], dtype=np.float64)
@@ -596,37 +610,52 @@ def extract_scanline(
     #    before the near field count as dark, and so does row i*-G (the search's end).
     dark = block[:, G::-1] < dark_level  # rows i*, i*-1, … i*-G
     dark[:, G] = True
-    last = i_star - dark.argmax(axis=1)  # the last dark row
+    back = dark.argmax(axis=1)
+    last = i_star - back  # the last dark row
+    w_start = fan.offsets[N, W, G]  # block's flat index of row i* of each beam …
     if r0 - G < nf:
         np.maximum(last, nf - 1, out=last)
+        w_start = w_start + last
+        w_start -= i_star  # … of row `last`
+    else:
+        w_start = w_start - back
     # half-power up-crossing from the last dark row: power of rows last … last+Lp+1 (front-1 … front+Lp),
-    # P = mean power of front+1 … front+Lp
-    w_start = last + top
-    w_start *= N
-    w_start += fan.columns
-    w = np.square(_column_windows(src_flat, N, Lp + 2)[w_start], dtype=np.float64)
+    # read out of the block (last >= i*-G), P = mean power of front+1 … front+Lp
+    w = np.square(_column_windows(block.reshape(-1), 1, Lp + 2)[w_start], dtype=np.float64)
     half_p = np.add.reduce(w[:, 2:], axis=1)
     half_p *= 0.5 / Lp
     above = w >= half_p[:, None]
     up = above[:, 1:] > above[:, :-1]  # below P/2, then at or above it
     m = up.argmax(axis=1)
-    pair = _pairs(w)[fan.strided_offsets[N, Lp + 2] + m]  # power at m and m + 1
-    q0 = pair[:, 0]
-    frac = np.empty(N)
+    at = fan.offsets[N, Lp + 2, 0] + m
+    w_flat = w.reshape(-1)
+    q0 = w_flat.take(at)  # power at m and m + 1
+    at += 1
+    q1 = w_flat.take(at)
+    # rows, ranges and heights of every beam in one (3, N) array (the seafloor points are merged into it)
+    out = np.empty((3, N))
+    frac, ranges, heights = out
     frac.fill(1.0)
     has = np.logical_or.reduce(up, axis=1)
-    np.divide(half_p - q0, pair[:, 1] - q0, out=frac, where=has)  # no up-crossing only when
-    # the window is lit throughout: the front row then. The edge lies in the first lit row: a
-    # speckle-bright partial row must not pull it before that row.
-    rows = m + frac
+    half_p -= q0
+    q1 -= q0
+    np.divide(half_p, q1, out=frac, where=has)  # no up-crossing only when the window is lit throughout:
+    # the front row then. The edge lies in the first lit row: a speckle-bright partial row must not pull
+    # it before that row.
+    rows = frac
+    rows += m
     np.maximum(rows, 0.5, out=rows)
     rows += last
 
     # 7. range, height (eq. 10-11 generalised), 3-D point on the steepest ray (eq. 12-20)
-    ranges = fan.range_min_m + fan.eps_r * (rows + 0.5)  # geometry.range_of_row
-    heights = h_s * (1.0 - ranges / r_emin)  # h_s - r·d_max, d_max = h_s / r_emin
+    np.add(rows, 0.5, out=ranges)  # geometry.range_of_row: r_min + ε_r (row + 0.5)
+    ranges *= fan.eps_r
+    ranges += fan.range_min_m
+    np.divide(ranges, r_emin, out=heights)  # h_s - r·d_max = h_s (1 - r / r_emin), d_max = h_s / r_emin
+    np.subtract(1.0, heights, out=heights)
+    heights *= h_s
     echo &= heights >= cfg.min_height_m
-    return line.finish(echo, rows, ranges, heights)
+    return line.finish(echo, out)
 
 
 class _ScanLine:
@@ -641,22 +670,24 @@ class _ScanLine:
         "R_wb",
         "p",
         "r_e",
-        "row_emin",
+        "seafloor",
         "u_steep",
         "threshold",
         "h_s",
     )
 
-    def __init__(self, fan, cfg, nf, R_bs, lever, R_wb, p, r_e, row_emin, u_steep, threshold, h_s):
+    def __init__(self, fan, cfg, nf, R_bs, lever, R_wb, p, r_e, seafloor, u_steep, threshold, h_s):
         self.fan, self.cfg, self.nf, self.R_bs, self.lever = fan, cfg, nf, R_bs, lever
         self.R_wb, self.p = R_wb, p
-        self.r_e, self.row_emin, self.u_steep = r_e, row_emin, u_steep
+        self.r_e, self.seafloor, self.u_steep = r_e, seafloor, u_steep
         self.threshold, self.h_s = threshold, h_s
 
-    def finish(self, echo, rows=None, ranges=None, heights=None) -> ScanLineResult:
+    def finish(self, echo, values=None) -> ScanLineResult:
         """The scan line from every beam's echo: ``echo`` (N,) bool accepted (None: no beam has one) and
-        the (N,) rows, ranges and heights, read where ``echo``; the other beams give their seafloor point."""
-        fan, r_e, row_emin = self.fan, self.r_e, self.row_emin
+        ``values`` (3, N) their rows, ranges and heights, read where ``echo``; the other beams give their
+        seafloor point (``seafloor`` (3, N): row and range of r_emin, height 0)."""
+        fan, r_e, seafloor = self.fan, self.r_e, self.seafloor
+        row_emin = seafloor[0]
         N = fan.columns.size
         if self.cfg.seafloor_points:
             # paper IV-B: m(j) = M_emin, the seafloor on the steepest ray, height 0, where r_emin is in the
@@ -666,42 +697,146 @@ class _ScanLine:
         else:
             keep = np.zeros(N, dtype=bool)
         if echo is None:
-            echo = np.zeros(N, dtype=bool)
-            rows, ranges, heights = row_emin, r_e[0], np.zeros(N)
+            on_seafloor = np.ones(N, dtype=bool)
+            values = seafloor
         else:
             keep |= echo
-            rows = np.where(echo, rows, row_emin)
-            ranges = np.where(echo, ranges, r_e[0])
-            heights = np.where(echo, heights, 0.0)
+            on_seafloor = ~echo
+            np.copyto(values, seafloor, where=on_seafloor)
         n_keep = int(np.count_nonzero(keep))
         if n_keep == 0:
             return _empty(r_e, self.threshold, self.h_s, self.nf)
-        on_seafloor = ~echo
         if n_keep == N:
             beams, u = fan.columns.copy(), self.u_steep
         else:
             beams = keep.nonzero()[0]
-            rows, ranges, heights = rows[beams], ranges[beams], heights[beams]
+            values = values.take(beams, axis=1)
             u, on_seafloor = self.u_steep[beams], on_seafloor[beams]
-        xyz = ranges[:, None] * u  # sonar frame, eq. 14-16 (geometry.polar_to_sonar_xyz)
-        body = xyz @ self.R_bs.T  # sonar → body (FRD)
-        body += self.lever
-        ned = body @ self.R_wb.T  # body → world NED, eq. 17 (R = Rz·Ry·Rx, ZYX)
-        ned += self.p
-        return ScanLineResult(
-            beams=beams,
-            rows=rows,
-            ranges_m=ranges,
-            points_body=body,
-            points_ned=ned,
-            heights_m=heights,
-            r_emin_m=r_e[0],
-            r_emax_m=r_e[1],
-            threshold=self.threshold,
-            sonar_altitude_m=self.h_s,
-            near_field_rows=self.nf,
-            on_seafloor=on_seafloor,
+        rows, ranges, heights = values
+        return _points(
+            beams,
+            rows,
+            ranges,
+            heights,
+            on_seafloor,
+            u,
+            self.R_bs,
+            self.lever,
+            self.R_wb,
+            self.p,
+            r_e,
+            self.threshold,
+            self.h_s,
+            self.nf,
         )
+
+
+def _points(beams, rows, ranges, heights, on_seafloor, u, R_bs, lever, R_wb, p, r_e, threshold, h_s, nf):
+    """Step 7's 3-D points on the steepest rays ``u`` (K, 3) of the kept beams, and the result."""
+    xyz = ranges[:, None] * u  # sonar frame, eq. 14-16 (geometry.polar_to_sonar_xyz)
+    body = xyz @ R_bs.T  # sonar → body (FRD)
+    body += lever
+    ned = body @ R_wb.T  # body → world NED, eq. 17 (R = Rz·Ry·Rx, ZYX)
+    ned += p
+    return ScanLineResult(
+        beams=beams,
+        rows=rows,
+        ranges_m=ranges,
+        points_body=body,
+        points_ned=ned,
+        heights_m=heights,
+        r_emin_m=r_e[0],
+        r_emax_m=r_e[1],
+        threshold=threshold,
+        sonar_altitude_m=h_s,
+        near_field_rows=nf,
+        on_seafloor=on_seafloor,
+    )
+
+
+def _no_usable_s2(cfg: MapperConfig, h_s: float, fan) -> MapperInputError:
+    return MapperInputError(
+        "no_seafloor_highlight",
+        f"no beam has {cfg.min_s2_rows} rows of its effective region inside the window "
+        f"(sonar {h_s:.2f} m above the seafloor; window {fan.range_min_m}-{fan.range_max_m} m)",
+    )
+
+
+_DARK_S2 = "the effective region S2 is dark (threshold 0)"
+
+
+# --------------------------------------------------------------------------------------------
+# The compiled twin of steps 3-8 (optional: numba, when installed)
+# --------------------------------------------------------------------------------------------
+
+_KERNEL_ENV = "FLSIGHT_MAPPER_KERNEL"
+_kernel = None  # the highlight_kernel module once loaded; False: not available or switched off
+_kernel_params: list = [None, None, None, None]  # fan, config, ints, reals of the last call
+
+
+def use_compiled_kernel(enabled: bool | None = None) -> bool:
+    """Switch the compiled twin of steps 3-8 (``highlight_kernel``, numba) on or off; ``None`` asks.
+
+    Off by default only where numba is missing or ``FLSIGHT_MAPPER_KERNEL=numpy`` is set; the numpy core
+    is then the whole path. Both give the same bits (tests/unit/test_highlight_kernel.py). Returns
+    whether the kernel is in use now. The first frame after switching on compiles it (a few seconds,
+    then cached on disk by numba).
+    """
+    global _kernel
+    if enabled is None:
+        return _kernel_enabled()
+    if not enabled:
+        _kernel = False
+        return False
+    try:
+        from . import highlight_kernel
+    except ImportError:
+        _kernel = False
+        return False
+    _kernel = highlight_kernel
+    return True
+
+
+def _kernel_enabled() -> bool:
+    if _kernel is None:
+        use_compiled_kernel(os.environ.get(_KERNEL_ENV, "numba").strip().lower() != "numpy")
+    return _kernel is not False
+
+
+def _extract_compiled(image, fan, cfg, nf, r_e, u_steep, h_s, R_bs, lever, R_wb, p) -> ScanLineResult | None:
+    """Steps 3-8 by ``highlight_kernel.scanline``; None where it leaves the frame to the numpy core."""
+    params = _kernel_params
+    if params[0] is not fan or params[1] is not cfg:
+        q = cfg.noise_percentile / 100.0
+        ints = (cfg.threshold_samples_per_beam, cfg.min_s2_rows, cfg.edge_filter_rows, cfg.plateau_rows)
+        reals = (1.0 / fan.eps_r, fan.range_min_m * (1.0 / fan.eps_r) + 0.5, fan.eps_r, fan.range_min_m)
+        reals += (cfg.min_height_m, q, math.sqrt(-math.log1p(-q)), cfg.noise_factor, cfg.dark_noise_factor)
+        reals += (cfg.threshold_percentile / 100.0, cfg.threshold_scale, cfg.dark_fraction)
+        reals += (0.5 / cfg.plateau_rows,)
+        params[:] = fan, cfg, np.array(ints + (cfg.front_search_rows,)), np.array(reals)
+    inv_eps = params[3][0]
+    cand_scale = (1.0 - cfg.min_height_m / h_s) * inv_eps  # as step 5: cap · (1/ε_r)
+    status, threshold, n, beams, values, on_seafloor = _kernel.scanline(
+        image, r_e, nf, params[2], params[3], h_s, cand_scale, cfg.seafloor_points
+    )
+    if status != _kernel.OK:
+        if status == _kernel.NO_USABLE_S2:
+            raise _no_usable_s2(cfg, h_s, fan)
+        if status == _kernel.DARK_S2:
+            raise MapperInputError("no_seafloor_highlight", _DARK_S2)
+        return None
+    if n == 0:
+        return _empty(r_e, threshold, h_s, nf)
+    N = fan.columns.size
+    if n == N:
+        u = u_steep
+    else:
+        beams, values, on_seafloor = beams[:n], values[:, :n], on_seafloor[:n]
+        u = u_steep[beams]
+    rows, ranges, heights = values
+    return _points(
+        beams, rows, ranges, heights, on_seafloor, u, R_bs, lever, R_wb, p, r_e, threshold, h_s, nf
+    )
 
 
 _DEFAULT_CONFIG = MapperConfig()
@@ -722,13 +857,6 @@ def _column_windows(flat: np.ndarray, n_cols: int, width: int) -> np.ndarray:
     of one column per index. Only ever read (and copied out of) here, never handed on."""
     step = flat.itemsize
     return np.ndarray((flat.size - (width - 1) * n_cols, width), flat.dtype, flat, 0, (step, step * n_cols))
-
-
-def _pairs(w: np.ndarray) -> np.ndarray:
-    """Strided view ``[k] = (w.flat[k], w.flat[k + 1])`` of a C-contiguous array."""
-    flat = w.reshape(-1)
-    step = flat.itemsize
-    return np.ndarray((flat.size - 1, 2), flat.dtype, flat, 0, (step, step))
 
 
 def _empty(r_e, threshold: float, h_s: float, nf: int) -> ScanLineResult:
