@@ -811,13 +811,14 @@ class _Track:
     Q: np.ndarray | None = None
 
 
-# Up to this many tracks the filters work track by track in plain floats (the nav-aided flow,
-# Jacobian and process noise by flow.predict_polar_one; the Kalman update by _update_one); above it, in
-# one vectorised numpy pass over all tracks. Measured on the 2-core VM (bench/bench_tracking.py and
+# Up to this many tracks the nav-aided prediction works track by track in plain floats (flow,
+# Jacobian and process noise by flow.predict_polar_one, then P = F P Fᵀ + Q); above it, in one
+# vectorised numpy pass over all tracks. Measured on the 2-core VM (bench/bench_tracking.py and
 # timeit): the vectorised nav-aided prediction costs ~0.5-0.8 ms a ping whatever the count (its ~60
 # numpy calls) plus a few us a track, the plain-float one ~30-40 us a track, so they cross near 20.
 # The two forms are the same equations and agree to rounding (tests/unit/test_tracking_fast_path.py).
 _FEW_TRACKS = 20
+_FEW_UPDATES = 2  # the same for the Kalman update alone (:func:`_update`)
 
 
 def _batch_predict(tracks: list[_Track], X1: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
@@ -910,9 +911,10 @@ def _update_one(x: list, P: list, z, R) -> tuple[list, list]:
 
 
 def _update(tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
-    """The Kalman update of :func:`_batch_update`, one track at a time (:func:`_update_one`) for a few
-    tracks, where numpy's per-call cost (~70 us for the batched form) outweighs the arithmetic."""
-    if len(tracks) > _FEW_TRACKS:
+    """The Kalman update of :func:`_batch_update`, one track at a time (:func:`_update_one`) for one or
+    two tracks: the batched form costs ~75 us at any small count (its numpy calls), the plain-float one
+    ~30 us a track (2-core VM, timeit), so they cross near 2 (``_FEW_UPDATES``)."""
+    if len(tracks) > _FEW_UPDATES:
         _batch_update(tracks, Z, R)
         return
     for t, z, r in zip(tracks, Z.tolist(), R.tolist(), strict=True):

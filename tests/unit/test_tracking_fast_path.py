@@ -239,9 +239,9 @@ def test_few_track_update_equals_the_batched_one(monkeypatch, model):
         R = np.array([np.diag(rng.uniform([1e-4, 1e-6], [1e-3, 1e-5])) for _ in tracks])
         R[:, 0, 1] = R[:, 1, 0] = 1e-6
         few, batched = _copy(tracks), _copy(tracks)
-        monkeypatch.setattr(tracking, "_FEW_TRACKS", 8)
+        monkeypatch.setattr(tracking, "_FEW_UPDATES", 8)
         predictor.update(few, Z, R)
-        monkeypatch.setattr(tracking, "_FEW_TRACKS", 0)
+        monkeypatch.setattr(tracking, "_FEW_UPDATES", 0)
         predictor.update(batched, Z, R)
         _assert_same_tracks(few, batched)
         assert not np.allclose(few[1].x, tracks[1].x)  # the update moved the state
