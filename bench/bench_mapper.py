@@ -109,7 +109,7 @@ def main() -> int:
     cv2.setNumThreads(1)
     args = frames(args_ns.frames)
 
-    compiled = use_compiled_kernel()
+    compiled = use_compiled_kernel(True)  # on where numba is installed
 
     def numpy_core(*a):
         use_compiled_kernel(False)

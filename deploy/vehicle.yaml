@@ -35,6 +35,7 @@ services:
     settings:
       db_path: out/vehicle/map.sqlite      # on a vehicle: a persistent data disk (deploy/README.md)
       sonar_lever_arm_m: [0.0, 0.0, 0.0]
+      compiled_kernel: false   # true: numba kernel, 2.4x faster (pip install 'flsight[fast]'; compiles at start)
   detection_trigger:
     enabled: true
     settings:

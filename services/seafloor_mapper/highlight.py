@@ -75,17 +75,20 @@ first or last row). Equations 9-11 run on the image's own dtype and in the order
 ``highlight_reference.extract_scanline_reference`` uses, which tests/unit/test_highlight.py checks this
 against. Nothing here imports the transport.
 
-Where numba is installed (not a declared dependency), steps 3-8 run instead in its compiled twin,
-``highlight_kernel.scanline`` (one beam at a time, about 2.4x faster per frame in bench_mapper.py), which
-gives the same bits as the numpy code here (tests/unit/test_highlight_kernel.py); frames it does not
-decide (a NaN in eq. 9) come back here. ``use_compiled_kernel(False)`` or ``FLSIGHT_MAPPER_KERNEL=numpy``
-switches it off.
+Optionally (``use_compiled_kernel(True)``, the mapper's ``compiled_kernel`` setting or
+``FLSIGHT_MAPPER_KERNEL=numba``; needs numba: ``pip install 'flsight[fast]'``), steps 3-8 run instead
+in their compiled twin, ``highlight_kernel.scanline`` (one beam at a time, about 2.4x faster per frame
+in bench_mapper.py), which gives the same bits as the numpy code here
+(tests/unit/test_highlight_kernel.py); frames it does not decide (a NaN in eq. 9) come back here. Off by
+default: the first call in a process compiles it (10-25 s on a 2-core machine, then about 2 s from
+numba's on-disk cache), which :func:`warm_up_compiled_kernel` moves to a service's start.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import time
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -777,10 +780,10 @@ _kernel_params: list = [None, None, None, None]  # fan, config, ints, reals of t
 def use_compiled_kernel(enabled: bool | None = None) -> bool:
     """Switch the compiled twin of steps 3-8 (``highlight_kernel``, numba) on or off; ``None`` asks.
 
-    Off by default only where numba is missing or ``FLSIGHT_MAPPER_KERNEL=numpy`` is set; the numpy core
-    is then the whole path. Both give the same bits (tests/unit/test_highlight_kernel.py). Returns
-    whether the kernel is in use now. The first frame after switching on compiles it (a few seconds,
-    then cached on disk by numba).
+    Off unless switched on here or by ``FLSIGHT_MAPPER_KERNEL=numba``; switching on where numba is
+    missing leaves it off. Both paths give the same bits (tests/unit/test_highlight_kernel.py). Returns
+    whether the kernel is in use now. The first frame after switching on compiles it (see
+    :func:`warm_up_compiled_kernel`).
     """
     global _kernel
     if enabled is None:
@@ -797,9 +800,28 @@ def use_compiled_kernel(enabled: bool | None = None) -> bool:
     return True
 
 
+def warm_up_compiled_kernel(config: MapperConfig | None = None) -> float:
+    """Compile the kernel now (if it is switched on) on a synthetic float32 frame, the dtype the mapper
+    service passes, so the first real frame does not wait for it. Returns the seconds it took."""
+    if not _kernel_enabled():
+        return 0.0
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    image = rng.rayleigh(size=(512, 96)).astype(np.float32)
+    azimuths = np.radians(np.linspace(-14.25, 14.25, 96))
+    mount = SonarMount(tilt_rad=math.radians(25.0))
+    try:
+        extract_scanline(
+            image, azimuths, 1.0, 11.0, math.radians(14.0), mount, np.zeros(3), np.eye(3), 3.0, config
+        )
+    except MapperInputError:
+        pass  # what the synthetic frame holds does not matter: the call compiled the kernel
+    return time.perf_counter() - t0
+
+
 def _kernel_enabled() -> bool:
     if _kernel is None:
-        use_compiled_kernel(os.environ.get(_KERNEL_ENV, "numba").strip().lower() != "numpy")
+        use_compiled_kernel(os.environ.get(_KERNEL_ENV, "numpy").strip().lower() == "numba")
     return _kernel is not False
 
 

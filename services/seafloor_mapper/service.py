@@ -28,7 +28,14 @@ from ..common.geometry import SonarMount, rotation_zyx
 from ..common.heightgrid import HeightGrid, coarsen_grid
 from ..common.pingjoin import PingJoiner
 from ..common.service import Fifo, Ring, Service
-from .highlight import MapperConfig, MapperInputError, extract_scanline, linear_amplitude
+from .highlight import (
+    MapperConfig,
+    MapperInputError,
+    extract_scanline,
+    linear_amplitude,
+    use_compiled_kernel,
+    warm_up_compiled_kernel,
+)
 from .planning import detection_possible
 from .store import MapStore
 
@@ -64,6 +71,12 @@ class MapperSettings(ServiceSettings):
         0.2, gt=0, description="Smallest object height the detectability check must still see (m)."
     )
     sonar_ring: int = Field(64, ge=1, description="Capacity of the sonar-frame ring.")
+    compiled_kernel: bool = Field(
+        False,
+        description="Run the extraction's steps 3-8 in the compiled numba twin (same results, ~2.4x faster; "
+        "needs `pip install 'flsight[fast]'`). The service compiles it at start, before it reports up: "
+        "10-25 s the first time on a 2-core machine, ~2 s afterwards from numba's cache.",
+    )
 
 
 class MapperService(Service):
@@ -80,6 +93,13 @@ class MapperService(Service):
 
     def setup(self) -> None:
         s = self.settings
+        if s.compiled_kernel:
+            if use_compiled_kernel(True):
+                self.log.info(
+                    "compiled extraction kernel ready in %.1f s", warm_up_compiled_kernel(s.extraction)
+                )
+            else:
+                self.log.warning("compiled_kernel is set but numba is not installed: using the numpy core")
         Path(s.db_path).parent.mkdir(parents=True, exist_ok=True)
         self.store = MapStore(
             s.db_path, commit_every_lines=s.commit_every_lines, commit_every_s=s.commit_every_s

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from schemas import MapGrid, MapPoints, NavState, ScanLine, SonarFrame, decode, encode, encoding_of
+from services.common.geometry import SonarMount, rotation_zyx
 from services.seafloor_mapper.store import MapStore
 from services.sensor_bridge.sim.simulation import Simulation
 from tests.integration.conftest import wait_until
@@ -121,3 +122,60 @@ def test_mapper_durability_restart_and_queries(bus, start_service, tmp_path):
     bad = list(bus.session.get(f"{bus.keys.mapper_map}?nonsense", timeout=10.0))
     assert len(bad) == 1 and bad[0].err is not None
     sub.undeclare()
+
+
+def test_mapper_compiled_kernel_gives_the_numpy_cores_scan_lines(bus, start_service, tmp_path):
+    """``compiled_kernel: true``: the service compiles the numba kernel before it reports up, and its scan
+    lines are the numpy core's, bit for bit (computed here in-process from the same messages)."""
+    pytest.importorskip("numba")
+    from services.seafloor_mapper import highlight
+
+    sim = Simulation("wave-basin")
+    lines: dict[int, ScanLine] = {}
+    lock = threading.Lock()
+
+    def on_line(sample):
+        m = decode(sample.payload.to_bytes(), ScanLine, str(sample.key_expr))
+        with lock:
+            lines[m.ping_seq] = m
+
+    sub = bus.session.declare_subscriber(bus.keys.mapper_scanline, on_line)
+    # the first compile on a fresh clone can take 10-25 s on 2 cores: it happens before the token
+    start_service(
+        "seafloor_mapper", f"db_path:{tmp_path / 'map.sqlite'}", "compiled_kernel:true", timeout=90.0
+    )
+    seqs = list(range(60, 80))
+    sent = {}
+    for seq in seqs:
+        frame, nav = _ping_messages(sim, seq)
+        sent[seq] = (frame, nav)
+        bus.session.put(bus.keys.sonar_frame, encode(frame), encoding=encoding_of(SonarFrame))
+        bus.session.put(bus.keys.nav_state, encode(nav), encoding=encoding_of(NavState))
+    wait_until(lambda: len(lines) == len(seqs), 30, "a scan line per ping")
+    sub.undeclare()
+    was = highlight.use_compiled_kernel()
+    highlight.use_compiled_kernel(False)
+    try:
+        for seq, (frame, nav) in sent.items():
+            mount = SonarMount(tilt_rad=frame.tilt_rad, lever_arm_m=(0.0, 0.0, 0.0))
+            R = rotation_zyx(nav.roll_rad, nav.pitch_rad, nav.yaw_rad)
+            ref = highlight.extract_scanline(
+                highlight.linear_amplitude(
+                    frame.image, "linear" if frame.scale == "vendor" else frame.scale, frame.db_range
+                ),
+                frame.azimuths_rad,
+                frame.range_min_m,
+                frame.range_max_m,
+                frame.tx_beamwidth_rad,
+                mount,
+                nav.position_ned_m,
+                R,
+                nav.altitude_m,
+                near_field_rows=frame.near_field_corrupt_rows,
+            )
+            got = lines[seq]
+            assert np.array_equal(got.heights_m, np.asarray(ref.heights_m, got.heights_m.dtype)), seq
+            assert np.array_equal(got.points_ned_m, np.asarray(ref.points_ned, got.points_ned_m.dtype)), seq
+        assert sum(len(m.heights_m) for m in lines.values()) > 0
+    finally:
+        highlight.use_compiled_kernel(was)

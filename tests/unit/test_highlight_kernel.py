@@ -19,7 +19,7 @@ from services.sensor_bridge.sim import Simulation
 
 @pytest.fixture
 def kernel_state():
-    """Restores the switch as it was (on where numba is installed and not switched off)."""
+    """Restores the switch as it was (off unless switched on or FLSIGHT_MAPPER_KERNEL=numba)."""
     was = highlight.use_compiled_kernel()
     yield
     highlight.use_compiled_kernel(was)
@@ -146,3 +146,13 @@ def test_kernel_equals_the_numpy_core_on_random_frames(kernel_state):
         else:
             echoes += len(ref.echoes)
     assert echoes > 1000 and 0 < errors < 400  # both results and refusals were compared
+
+
+def test_off_by_default_and_warm_up_compiles_only_when_on(kernel_state, monkeypatch):
+    monkeypatch.delenv("FLSIGHT_MAPPER_KERNEL", raising=False)
+    monkeypatch.setattr(highlight, "_kernel", None)  # as in a fresh process
+    assert highlight.use_compiled_kernel() is False
+    assert highlight.warm_up_compiled_kernel() == 0.0
+    pytest.importorskip("numba")
+    assert highlight.use_compiled_kernel(True) is True
+    assert highlight.warm_up_compiled_kernel() > 0.0
