@@ -545,25 +545,13 @@ def _decode_reference(body: Any, buf: Any, start: int, cls: type[M], key: str | 
 
 
 def _decode_split(body: Any, buf: Any, start: int, size: int, cls: type[M], key: str | None) -> M:
-    if type(body) is list:
-        header = body[0] if body else None
-        # the common case in one test; anything else gets _check_header's named error
-        if not (
-            type(header) is list
-            and len(header) == _N_HEADER
-            and header[_H_SCHEMA] == cls.SCHEMA
-            and header[_H_VERSION] == cls.VERSION
-            and type(header[_H_VERSION]) is int
-        ):
-            _check_header(body, cls, key)
-        codec = _CODECS.get(cls) or _codec_of(cls)
-        if codec is not None:
-            try:
-                return codec.decode(body, buf, start, size)
-            except Exception:  # not accepted at once: the reference path converts it or names the error
-                pass
-    else:
-        _check_header(body, cls, key)
+    codec = _CODECS.get(cls) or _codec_of(cls)
+    if codec is not None:
+        try:  # it checks the header's schema and version first (a layout-1 body is not for it)
+            return codec.decode(body, buf, start, size)
+        except Exception:  # not accepted at once: the reference path converts it or names the error
+            pass
+    _check_header(body, cls, key)
     return _decode_reference(body, buf, start, cls, key)
 
 
@@ -661,6 +649,39 @@ class _ClassCodec:
 
     def __init__(self, cls: type[BaseModel]) -> None:
         self.cls = cls
+        self.after = self._after_validators(cls)
+        self.ns: dict[str, Any] = {
+            "_reject": _reject,
+            "_Reject": _Reject,
+            "_INF": math.inf,
+            "_new": object.__new__,
+            **_SLOT_SETTERS,
+            "_ndarray": np.ndarray,
+            "_vdot": np.vdot,
+            "_isfinite": math.isfinite,
+        }
+        self._n = 0
+        self.finite_floats = True
+        dec_lines = ["def decode(b, buf, start, size):"]
+        if issubclass(cls, Message):  # the message's schema and version, before anything else
+            ident = [None] * (max(_H_SCHEMA, _H_VERSION) + 1)
+            ident[_H_SCHEMA], ident[_H_VERSION] = cls.SCHEMA, cls.VERSION
+            dec_lines += [
+                f"    if type(b) is not list or not b or b[0][:{len(ident)}] != {self._const(ident)}:",
+                "        raise _Reject",
+            ]
+        dec_lines += self._model_lines(cls, "b", "m", "", "    ")
+        dec_lines.append("    return m")
+        enc_lines = ["def encode(m, blob):", f"    return {self._model_plain(cls, 'm')}"]
+        self.source = "\n".join(dec_lines) + "\n\n\n" + "\n".join(enc_lines) + "\n"
+        exec(compile(self.source, f"<flsight codec of {cls.__qualname__}>", "exec"), self.ns)
+        self.decode: Any = self.ns["decode"]
+        self.encode: Any = self.ns["encode"]
+
+    @staticmethod
+    def _after_validators(cls: type[BaseModel]) -> list[Any]:
+        """The model's ``mode="after"`` validators; :class:`_Unsupported` for anything the compiled
+        decoder could not reproduce (other validators, config that changes validation, aliases...)."""
         config = cls.model_config
         if set(config) - _NEUTRAL_CONFIG or config.get("extra") != "forbid":
             raise _Unsupported(f"{cls.__name__}: config {dict(config)}")
@@ -679,50 +700,48 @@ class _ClassCodec:
         for fi in cls.model_fields.values():
             if fi.validation_alias is not None and fi.validation_alias != fi.alias:
                 raise _Unsupported(f"{cls.__name__}: validation alias {fi.validation_alias!r}")
-        self.finite_floats = config.get("allow_inf_nan") is False
-        self.ns: dict[str, Any] = {
-            "_reject": _reject,
-            "_Reject": _Reject,
-            "_INF": math.inf,
-            "_new": object.__new__,
-            **_SLOT_SETTERS,
-            "_cls": cls,
-            "_ndarray": np.ndarray,
-            "_vdot": np.vdot,
-            "_isfinite": math.isfinite,
-        }
-        self._n = 0
+        return after
+
+    def _model_lines(self, cls: type[BaseModel], v: str, target: str, p: str, ind: str) -> list[str]:
+        """Statements that check the body array ``v`` of a ``cls`` and bind ``target`` to the model.
+
+        Locals are prefixed with ``p`` so that a nested model's statements can be inlined in its parent's.
+        """
+        after = self.after if cls is self.cls else self._after_validators(cls)
+        outer_finite, self.finite_floats = self.finite_floats, cls.model_config.get("allow_inf_nan") is False
         names = list(cls.model_fields)
-        self.ns["_NAMES"] = frozenset(names)
-        values = [f"a{i}" for i in range(len(names))]
-        dec_lines = [
-            "def decode(b, buf, start, size):",
-            f"    if type(b) is not list or len(b) != {len(names)}:",
-            "        raise _Reject",
-            f"    {', '.join(values)}, = b",
+        values, outs = [f"{p}a{i}" for i in range(len(names))], [f"{p}f{i}" for i in range(len(names))]
+        lines = [
+            f"if type({v}) is not list or len({v}) != {len(names)}:",
+            "    raise _Reject",
+            f"{', '.join(values)}, = {v}",
         ]
-        enc_items = []
-        for i, name in enumerate(names):
+        lines = [ind + line for line in lines]
+        for name, value, out in zip(names, values, outs, strict=True):
             fi = cls.model_fields[name]
-            dec_lines += self._field_lines(fi.annotation, fi.metadata, f"a{i}", f"f{i}", "    ")
-            enc_items.append(self._plain(fi.annotation, fi.metadata, f"d[{name!r}]"))
-        fields = ", ".join(f"{n!r}: f{i}" for i, n in enumerate(names))
-        dec_lines += [
-            "    m = _new(_cls)",
-            f"    _set_dict(m, {{{fields}}})",
-            "    _set_fields_set(m, set(_NAMES))",
-            "    _set_extra(m, None)",
-            "    _set_private(m, None)",
+            lines += self._field_lines(fi.annotation, fi.metadata, value, out, ind)
+        fields = ", ".join(f"{n!r}: {out}" for n, out in zip(names, outs, strict=True))
+        lines += [
+            f"{ind}{target} = _new({self._const(cls)})",
+            f"{ind}_set_dict({target}, {{{fields}}})",
+            f"{ind}_set_fields_set({target}, set({self._const(frozenset(names))}))",
+            f"{ind}_set_extra({target}, None)",
+            f"{ind}_set_private({target}, None)",
         ]
-        for i, func in enumerate(after):
-            self.ns[f"_after{i}"] = func
-            dec_lines += [f"    if _after{i}(m) is not m:", "        raise _Reject"]
-        dec_lines.append("    return m")
-        enc_lines = ["def encode(m, blob):", "    d = m.__dict__", f"    return [{', '.join(enc_items)}]"]
-        self.source = "\n".join(dec_lines) + "\n\n\n" + "\n".join(enc_lines) + "\n"
-        exec(compile(self.source, f"<flsight codec of {cls.__qualname__}>", "exec"), self.ns)
-        self.decode: Any = self.ns["decode"]
-        self.encode: Any = self.ns["encode"]
+        for func in after:
+            lines += [f"{ind}if {self._const(func)}({target}) is not {target}:", f"{ind}    raise _Reject"]
+        self.finite_floats = outer_finite
+        return lines
+
+    def _model_plain(self, cls: type[BaseModel], v: str) -> str:
+        """An expression that turns the model ``v`` (a name or expression) into its body array."""
+        d = self._var()
+        items = []
+        for i, (name, fi) in enumerate(cls.model_fields.items()):
+            # the first item binds the model's __dict__ (list displays evaluate left to right)
+            src = f"({d} := {v}.__dict__)[{name!r}]" if i == 0 else f"{d}[{name!r}]"
+            items.append(self._plain(fi.annotation, fi.metadata, src))
+        return f"[{', '.join(items)}]"
 
     def _field_lines(self, tp: Any, metadata: list[Any], v: str, target: str, ind: str) -> list[str]:
         """Statements that check the wire value ``v`` of one field and bind ``target`` to its value."""
@@ -741,6 +760,8 @@ class _ClassCodec:
                     f"{ind}else:",
                     *self._array_lines(spec, v, target, ind + "    "),
                 ]
+        if _is_model(tp) and not metadata and _codec_of(tp) is not None:
+            return self._model_lines(tp, v, target, f"{target}_", ind)
         return [f"{ind}{target} = {self._check(tp, metadata, v)}"]
 
     @staticmethod
@@ -781,13 +802,28 @@ class _ClassCodec:
             "    raise _Reject",
             f"{target} = _ndarray(s, dt, buf, start + o)",
         ]
-        if any(finite for _, _, finite in allowed.values()):
-            # the sum of squares is finite only if every element is (NaN and inf propagate, no inf - inf);
-            # one that overflows (|x| > 1e154 in f8) goes to the reference path, which checks elementwise
-            lines += [
-                f"if finite and {count} and not _isfinite(_vdot({target}, {target})):",
-                "    raise _Reject",
-            ]
+        if not any(finite for _, _, finite in allowed.values()):
+            return [ind + line for line in lines]
+        # the sum of squares is finite only if every element is (NaN and inf propagate, no inf - inf);
+        # one that overflows (|x| > 1e154 in f8) goes to the reference path, which checks elementwise
+        check = [f"if not _isfinite(_vdot({target}, {target})):", "    raise _Reject"]
+        if spec.ndim != 1:
+            return [ind + line for line in [*lines, f"if finite and {count}:", *("    " + c for c in check)]]
+        # a per-beam table (azimuths) comes again with every ping: bytes equal to the last table this field
+        # passed need no second test (exact, the whole table is compared; ~0.3 us against ~1.5 us for vdot).
+        # Only 1-D arrays of 16 to 512 elements: short vectors change with every message.
+        # The cell holds one (dtype, bytes) tuple, replaced whole, so threads can share it.
+        seen = self._const([(None, b"")])
+        lines += [
+            f"if finite and {count}:",
+            f"    if 16 <= n0 <= 512 and (p := {seen}[0])[0] is dt and"
+            " p[1] == (r := buf[start + o : start + o + n0 * itemsize]):",
+            "        pass",
+            "    else:",
+            *("        " + c for c in check),
+            "        if 16 <= n0 <= 512:",
+            f"            {seen}[0] = (dt, bytes(buf[start + o : start + o + n0 * itemsize]))",
+        ]
         return [ind + line for line in lines]
 
     def _const(self, value: Any) -> str:
@@ -886,10 +922,9 @@ class _ClassCodec:
                 raise _Unsupported(f"dict of {args[1]}")
             return v
         if _is_model(tp):
-            sub = _codec_of(tp)
-            if sub is None:
+            if _codec_of(tp) is None:
                 raise _Unsupported(f"model {tp.__name__}")
-            return f"{self._const(sub.encode)}({v}, blob)"
+            return self._model_plain(tp, v)
         return v
 
 

@@ -15,6 +15,29 @@ from pydantic import Field, model_validator
 
 from .base import Message, NdArray
 
+# Azimuth tables (float64, the field's one dtype) already found strictly increasing, by their bytes. A
+# sonar sends the same table with every ping, so the test runs once per table and a frame costs a bytes
+# comparison (~0.3 us against ~2.5 us at 96 beams); the whole table is the key, so the memo is exact.
+# Bounded: cleared when it holds 64 tables.
+_INCREASING_TABLES: dict[bytes, None] = {}
+_LAST_TABLE = [b""]
+
+
+def _strictly_increasing(az: np.ndarray) -> bool:
+    """True if every element of the 1-D float64 array exceeds the one before (NaN never does)."""
+    key = az.tobytes()
+    if key != _LAST_TABLE[0]:  # the same table as the last frame's: not even a hash of the bytes
+        if key not in _INCREASING_TABLES:
+            n = az.shape[0]
+            # exact, and cheaper than (az[1:] > az[:-1]).all()
+            if n > 1 and np.count_nonzero(az[1:] > az[:-1]) != n - 1:
+                return False
+            if len(_INCREASING_TABLES) >= 64:
+                _INCREASING_TABLES.clear()
+            _INCREASING_TABLES[key] = None
+        _LAST_TABLE[0] = key
+    return True
+
 
 class SonarFrame(Message):
     """One ping of a forward-looking sonar: a polar image, rows = range (row 0 nearest), columns = beams."""
@@ -71,10 +94,7 @@ class SonarFrame(Message):
             )
         if self.range_max_m <= self.range_min_m:
             raise ValueError(f"range_max_m {self.range_max_m} must exceed range_min_m {self.range_min_m}")
-        az = self.azimuths_rad
-        n = az.shape[0]
-        # exact, and cheaper than (az[1:] > az[:-1]).all() (2.5 us against 4.4 at 96 beams; NaN fails it)
-        if n > 1 and np.count_nonzero(az[1:] > az[:-1]) != n - 1:
+        if not _strictly_increasing(self.azimuths_rad):
             raise ValueError("azimuths_rad must increase (port to starboard)")
         if self.scale == "log_db" and self.db_range is None:
             raise ValueError("scale 'log_db' needs db_range")

@@ -330,3 +330,68 @@ def test_a_class_the_compiler_does_not_know_uses_the_reference_path():
     with pytest.raises(S.DecodeError) as e:
         C.decode(C.encode(msg.model_copy(update={"level": 3})), Odd)
     assert e.value.field == "level"
+
+
+def _wide_frame(n_beams: int = 32) -> S.SonarFrame:
+    rng = np.random.default_rng(5)
+    return S.SonarFrame.build(
+        10,
+        image=rng.integers(0, 256, (20, n_beams), dtype=np.uint8),
+        scale="linear",
+        azimuths_rad=np.linspace(-0.5, 0.5, n_beams),
+        range_min_m=1.0,
+        range_max_m=5.0,
+        sound_speed_mps=1500.0,
+        frequency_hz=1e6,
+        tx_beamwidth_rad=0.2,
+        rx_beamwidth_rad=0.01,
+    )
+
+
+@pytest.mark.parametrize("n_beams", [16, 32, 512])
+def test_an_azimuth_table_seen_before_is_no_pass_for_a_changed_one(n_beams, monkeypatch):
+    # the compiled decoder skips the finiteness test, and SonarFrame's validator the increasing test, for a
+    # table equal to one that passed them: a table differing in one value must still be tested
+    good = _wide_frame(n_beams)
+    for _ in range(2):  # the second decode meets the remembered table
+        fast, ref = paths(S.SonarFrame, C.encode(good))
+        assert fast is not None and same(fast, ref)
+    for bad_value, reason in ((np.nan, "not_finite"), (np.inf, "not_finite"), (good.azimuths_rad[3], None)):
+        az = good.azimuths_rad.copy()
+        az[4] = bad_value  # NaN, inf, or equal to its neighbour: not increasing
+        bad = C.encode(good.model_copy(update={"azimuths_rad": az}))
+        fast, ref = paths(S.SonarFrame, bad)
+        assert fast is None and isinstance(ref, S.DecodeError)
+        assert ref.reason == reason or "increase" in ref.detail
+        with pytest.raises(S.DecodeError):
+            C.decode(bad, S.SonarFrame)
+    assert C.decode(C.encode(good), S.SonarFrame).n_beams == n_beams
+
+
+@pytest.mark.parametrize("kind", [bytes, bytearray])
+def test_a_float_array_seen_before_is_no_pass_for_a_changed_one(kind):
+    # the compiled decoder remembers the last 1-D float array (16 to 512 values) of each field that passed
+    # its finiteness test; any other bytes in that field are tested again
+    n = 20
+    line = S.ScanLine.build(
+        3,
+        ping_seq=1,
+        beams=np.arange(n, dtype=np.int32),
+        rows=np.linspace(10.0, 30.0, n),
+        points_ned_m=np.zeros((n, 3)),
+        points_body_m=np.ones((n, 3)),
+        heights_m=np.linspace(0.0, 0.5, n),
+        detection_possible=True,
+    )
+    for _ in range(2):
+        fast, ref = paths(S.ScanLine, kind(C.encode(line)))
+        assert fast is not None and same(fast, ref)
+    for bad_value in (np.nan, np.inf, -np.inf):
+        heights = line.heights_m.copy()
+        heights[7] = bad_value
+        bad = kind(C.encode(line.model_copy(update={"heights_m": heights})))
+        fast, ref = paths(S.ScanLine, bad)
+        assert fast is None and isinstance(ref, S.DecodeError)
+        assert (ref.reason, ref.field) == ("not_finite", "heights_m")
+        with pytest.raises(S.DecodeError):
+            C.decode(bad, S.ScanLine)
