@@ -7,8 +7,9 @@ This process opens a Zenoh **router** on a free ``tcp/127.0.0.1`` port
 ``--role sub``, started with ``subprocess``: a fresh interpreter, never a fork) connects as a client and
 measures. The two paths, side by side in one run:
 
-- ``typed``: a :class:`schemas.SonarFrame` (512 x 96 uint8 by default) gets a fresh header
-  (``header.stamp_ns`` = send time, ``time.time_ns()``), is encoded with :func:`schemas.codec.encode` and put
+- ``typed``: a :class:`schemas.SonarFrame` (512 x 96 uint8 by default) is encoded with
+  :func:`schemas.codec.encode` with a fresh ``stamp_ns`` (send time, ``time.time_ns()``) and ``seq`` written
+  into the payload's header (``encode(frame, stamp_ns=..., seq=...)``: no new model per message) and put
   with its schema encoding; the subscriber takes ``sample.payload.to_bytes()`` (as the service runtime does),
   decodes with :func:`schemas.codec.decode` (full validation) and stamps the arrival *after* decoding;
 - ``raw``: a bytearray of the same size as the typed payload, send time in its first 8 bytes (little-endian),
@@ -21,9 +22,9 @@ per second end to end, from the first put to the last arrival; best round). The 
 phase once all of it arrived, so a phase never starts behind the previous one's backlog. The phases
 alternate raw/typed over ``--rounds`` rounds so that drift of the shared machine hits both.
 Floor: typed <= 1.5x raw in latency p50 and in throughput. To say where the typed latency goes, the
-paced typed phases also report the p50 of the publisher's work before ``put()`` (fresh header,
-``model_copy``, encode) and of the decode inside the subscriber's callback (code run once a millisecond
-runs with cold caches: both are about twice what ``bench_codec.py`` measures in a tight loop).
+paced typed phases also report the p50 of the publisher's work before ``put()`` (the stamped encode) and
+of the decode inside the subscriber's callback (code run once a millisecond runs with cold caches: both
+are about twice what ``bench_codec.py`` measures in a tight loop).
 
 The subscriber reports its measurements on stdout as one JSON line. Everything is bounded: counts, a 30 s
 cap on the whole run, timeouts on every wait; sessions are closed in ``finally`` and the subscriber's process
@@ -50,7 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import zenoh  # noqa: E402
 
-from schemas import Header, SonarFrame, decode, encode, encoding_of  # noqa: E402
+from schemas import SonarFrame, decode, encode, encoding_of  # noqa: E402
 from services.common.config import ZenohSettings  # noqa: E402
 from services.common.session import open_session  # noqa: E402
 
@@ -196,20 +197,13 @@ class Sender:
         self.frame, self.typed = frame, typed
         self.encoding = zenoh.Encoding(encoding_of(SonarFrame))
         self.buf = bytearray(size)
-        self.prepare_ns: list[int] = []  # typed: fresh header, copy and encode before put()
+        self.prepare_ns: list[int] = []  # typed: the stamped encode before put()
 
     def send(self, seq: int) -> None:
         if self.typed:
             stamp = time.time_ns()
-            header = Header(
-                schema=SonarFrame.SCHEMA,
-                version=SonarFrame.VERSION,
-                stamp_ns=stamp,
-                seq=seq,
-                frame_id="sonar",
-                source="bench/bus",
-            )
-            payload = encode(self.frame.model_copy(update={"header": header}))
+            # the send time and seq go straight into the payload's header: no new Header, no model_copy
+            payload = encode(self.frame, stamp_ns=stamp, seq=seq)
             self.prepare_ns.append(time.time_ns() - stamp)
             self.pub.put(payload, encoding=self.encoding)
         else:
@@ -382,8 +376,8 @@ def print_report(
     )
     prep, dec = percentile(prepare_ns, 50) / 1e3, percentile(report["decode_ns"], 50) / 1e3
     print(
-        f"  typed p50 - raw p50 = {typed['p50'] - raw['p50']:.1f} us; of it, paced phases' p50: header + "
-        f"model_copy + encode before put {prep:.1f} us, decode in the subscriber's callback {dec:.1f} us"
+        f"  typed p50 - raw p50 = {typed['p50'] - raw['p50']:.1f} us; of it, paced phases' p50: "
+        f"stamped encode before put {prep:.1f} us, decode in the subscriber's callback {dec:.1f} us"
     )
     for name, ratio in (("latency p50", r_lat), ("throughput", r_tput)):
         ok = ratio <= FLOOR
