@@ -418,32 +418,62 @@ class _LayoutError(Exception):
     """A layout-2 body that does not have the class's shape: ``(reason, detail, field)``."""
 
 
+def _kind(tp: Any) -> tuple[str, Any]:
+    """What :func:`_keyed` does with a value declared ``tp``: ``(kind, argument)``, memoised per annotation
+    (by identity: annotations live as long as their model classes)."""
+    entry = _KINDS.get(id(tp))
+    if entry is not None and entry[0] is tp:
+        return entry[1]
+    t, _ = _unwrap(tp, [])
+    origin, args = typing.get_origin(t), typing.get_args(t)
+    inner = _optional_of(t)
+    if inner is not None:
+        kind: tuple[str, Any] = ("optional", inner)
+    elif t is np.ndarray:
+        kind = ("array", None)
+    elif _is_model(t):
+        kind = ("model", (t, _wire_fields(t)))
+    elif origin is list and len(args) == 1:
+        kind = ("list", args[0])
+    elif origin is dict and len(args) == 2:
+        kind = ("dict", args[1])
+    else:
+        kind = ("value", None)
+    _KINDS[id(tp)] = (tp, kind)
+    return kind
+
+
+_KINDS: dict[int, tuple[Any, tuple[str, Any]]] = {}
+
+
 def _keyed(value: Any, tp: Any, path: tuple[Any, ...]) -> Any:
     """Layout 2 -> layout 1, by the declared type ``tp`` of ``value``: models become keyed maps, array
     descriptors ``{"$nd": ...}``; everything else is left for pydantic to judge."""
-    tp, _ = _unwrap(tp, [])
-    inner = _optional_of(tp)
-    if inner is not None:
-        return None if value is None else _keyed(value, inner, path)
-    where = ".".join(str(p) for p in path) or None
-    if tp is np.ndarray:
+    kind, arg = _kind(tp)
+    if kind == "optional":
+        return None if value is None else _keyed(value, arg, path)
+    if kind == "array":
         if type(value) is dict:
+            where = ".".join(str(p) for p in path) or None
             raise _LayoutError("wrong_type", "an array is [dtype, shape, offset] in layout 2", where)
         return {_ND: value} if type(value) is list else value
-    if _is_model(tp):
+    if kind == "model":
+        model, fields = arg
         if type(value) is not list:
-            raise _LayoutError("wrong_type", f"a {tp.__name__} is an array of its values in layout 2", where)
-        fields = _wire_fields(tp)
-        if len(value) > len(fields):
+            where = ".".join(str(p) for p in path) or None
             raise _LayoutError(
-                "unknown_field", f"{len(value)} values, {tp.__name__} has {len(fields)} fields", where
+                "wrong_type", f"a {model.__name__} is an array of its values in layout 2", where
+            )
+        if len(value) > len(fields):
+            where = ".".join(str(p) for p in path) or None
+            raise _LayoutError(
+                "unknown_field", f"{len(value)} values, {model.__name__} has {len(fields)} fields", where
             )
         return {wire: _keyed(v, sub, (*path, wire)) for (wire, sub), v in zip(fields, value, strict=False)}
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin is list and len(args) == 1 and type(value) is list:
-        return [_keyed(v, args[0], (*path, i)) for i, v in enumerate(value)]
-    if origin is dict and len(args) == 2 and type(value) is dict:
-        return {k: _keyed(v, args[1], (*path, k)) for k, v in value.items()}
+    if kind == "list" and type(value) is list:
+        return [_keyed(v, arg, (*path, i)) for i, v in enumerate(value)]
+    if kind == "dict" and type(value) is dict:
+        return {k: _keyed(v, arg, (*path, k)) for k, v in value.items()}
     return value
 
 
