@@ -7,8 +7,9 @@ all ``n_ranges x n_beams`` uint8) it times, interleaved and best-of-rounds:
 
 - ``codec``: :func:`schemas.codec.encode` of a :class:`schemas.SonarFrame`, :func:`schemas.codec.decode` of
   the payload (full strict validation; the compiled per-class path), and the round trip (encode + decode);
-  ``ref dec`` is the codec's reference decode path (array views by the generic walk, then pydantic's
-  ``model_validate``: what every payload took before the compiled path existed), same payload;
+  ``ref dec`` is the codec's reference decode path (the positional body keyed by field order, array views by
+  the generic walk, then pydantic's ``model_validate``: what a payload the compiled path does not accept
+  takes), same payload;
 - ``json``: the same frame through pydantic's JSON (``model_dump_json`` / ``model_validate_json``) of a local
   equivalent model whose image is base64 bytes (``NdArray`` serialises to nested lists in JSON mode, which
   would flatter the codec); the decode side ends with the same numpy arrays (``np.frombuffer``);
@@ -19,8 +20,9 @@ round trip >= 10x faster than JSON; round trip <= 2x the plain copy; decoded ima
 payload (``np.shares_memory`` and the ``.base`` chain ends at the payload object).
 
 Then where the per-message cost goes at 512 x 96, each part timed on its own in the same interleaved
-rounds: msgpack unpack of the body map and pack of it, the model's own ``mode="after"`` validator
-(``SonarFrame._geometry_matches_image``, schema code the codec must run), one array view, one plain copy.
+rounds: msgpack unpack of the (positional, layout 2) body and pack of it, the model's own ``mode="after"``
+validator (``SonarFrame._geometry_matches_image``, schema code the codec must run), one array view, one
+plain copy.
 
 Exit status: 0 when the measurements ran, whatever the timing verdicts (timing floors are reported,
 not enforced); 1 when a correctness check fails (round trip differs, decoded image is a copy).
@@ -126,7 +128,8 @@ def json_decode(text: str) -> tuple[JsonSonarFrame, np.ndarray, np.ndarray]:
 
 
 def reference_decode(payload: bytes) -> SonarFrame:
-    """The codec's reference path on its own: generic walk to array views, then ``model_validate``."""
+    """The codec's reference path on its own: body keyed by field order, generic walk to array views, then
+    ``model_validate``."""
     body, buf, start, _ = codec_internals._split(payload)
     codec_internals._check_header(body, SonarFrame, None)
     return codec_internals._decode_reference(body, buf, start, SonarFrame, None)
@@ -296,7 +299,9 @@ def main() -> int:
             f"{'yes' if r['shares'] and r['chain'] else 'NO':>5s}"
         )
     print("  fixed = enc+dec minus one copy: the per-message cost (header, validation, msgpack, views)")
-    print("  ref dec = the reference decode path (generic walk + pydantic model_validate), same payload")
+    print(
+        "  ref dec = the reference decode path (keyed by field order, generic walk, pydantic model_validate)"
+    )
     c = rows[0]
     parts = breakdown(make_frame(512, 96, rng), encode(make_frame(512, 96, rng)))
     print(
