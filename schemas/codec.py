@@ -64,6 +64,7 @@ from pydantic import BaseModel, PlainSerializer, PlainValidator, ValidationError
 
 from .base import Header, Message, _ArraySpec
 from .errors import DecodeError
+from .fields import _is_model, _optional_of, _unwrap, _wire_fields, field_order
 
 __all__ = [
     "encode",
@@ -97,60 +98,6 @@ def parse_encoding(encoding: str) -> tuple[str, int] | None:
         return name, int(version)
     except ValueError:
         return None
-
-
-# ------------------------------------------------------------------------------------------ fields
-
-
-def _wire_fields(cls: type[BaseModel]) -> list[tuple[str, Any]]:
-    """``(wire name, annotation)`` of every field of ``cls`` in declaration order: layout 2's order."""
-    return [(fi.alias or name, fi.annotation) for name, fi in cls.model_fields.items()]
-
-
-def field_order(cls: type[BaseModel]) -> list[str]:
-    """The wire names of ``cls``'s fields in the order layout 2 writes their values."""
-    return [wire for wire, _ in _wire_fields(cls)]
-
-
-def _unwrap(tp: Any, metadata: list[Any]) -> tuple[Any, list[Any]]:
-    """``Annotated[T, *m]`` -> ``(T, metadata + m)``."""
-    while typing.get_origin(tp) is typing.Annotated:
-        metadata = [*metadata, *tp.__metadata__]
-        tp = tp.__origin__
-    return tp, metadata
-
-
-def _optional_of(tp: Any) -> Any:
-    """``X`` for ``X | None``, else None."""
-    if typing.get_origin(tp) in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        rest = [a for a in args if a is not type(None)]
-        if len(rest) == 1 and len(args) == 2:
-            return rest[0]
-    return None
-
-
-def _is_model(tp: Any) -> bool:
-    return isinstance(tp, type) and issubclass(tp, BaseModel)
-
-
-def nested_models(cls: type[BaseModel]) -> list[type[BaseModel]]:
-    """``cls`` and every model class its fields contain (optional, in lists, in dicts), each once."""
-    seen: list[type[BaseModel]] = []
-
-    def visit(tp: Any) -> None:
-        tp, _ = _unwrap(tp, [])
-        if _is_model(tp):
-            if tp not in seen:
-                seen.append(tp)
-                for _, sub in _wire_fields(tp):
-                    visit(sub)
-            return
-        for arg in typing.get_args(tp):
-            visit(arg)
-
-    visit(cls)
-    return seen
 
 
 # the header's positions in layout 2 (field 0 of every message)

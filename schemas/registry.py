@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from .base import Message
-from .codec import field_order, nested_models
+from .fields import field_order, nested_models
 from .health import Health
 from .keys import SCHEMA_OF
 from .mapping import MapGrid, MapPoints
