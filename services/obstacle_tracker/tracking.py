@@ -82,7 +82,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Literal, NamedTuple, Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -93,6 +93,7 @@ from services.common.geometry import (
     effective_region,
     mat3_apply,
     mat3_mul,
+    mat3_mul_transpose,
     so3_exp,
 )
 
@@ -241,9 +242,9 @@ class Scan:
     position_ned: np.ndarray | None = None
 
 
-@dataclass(frozen=True)
-class TrackState:
-    """A track after one ping (a snapshot: later pings do not change it).
+class TrackState(NamedTuple):
+    """A track after one ping (a snapshot: immutable, later pings do not change it; a NamedTuple, which
+    costs a fifth of a frozen dataclass to build, and the tracker builds one per track and ping).
 
     ``track_id``: stable id. ``status``: ``tentative`` | ``confirmed`` | ``lost`` (reported once, then
     removed). ``model``: ``nav_aided`` | ``constant_velocity``. ``range_m`` (m), ``azimuth_rad`` (rad):
@@ -272,8 +273,7 @@ class TrackState:
     height_m: float = math.nan
 
 
-@dataclass(frozen=True)
-class PredictionError:
+class PredictionError(NamedTuple):
     """One confirmed-track update: how far the one-ping-ahead prediction was from its detection.
 
     ``error_m``: distance in the fan plane (m, ``x = d sin δ``, ``y = d cos δ``). ``nav_degraded``: the
@@ -457,6 +457,28 @@ def fan_plane_distance_m(range_a, azimuth_a, range_b, azimuth_b) -> np.ndarray:
     return np.hypot(ra * np.sin(aa) - rb * np.sin(ab), ra * np.cos(aa) - rb * np.cos(ab))
 
 
+def _fan_plane_distance_one(range_a: float, azimuth_a: float, range_b: float, azimuth_b: float) -> float:
+    """:func:`fan_plane_distance_m` of one pair of points, in plain floats."""
+    return math.hypot(
+        range_a * math.sin(azimuth_a) - range_b * math.sin(azimuth_b),
+        range_a * math.cos(azimuth_a) - range_b * math.cos(azimuth_b),
+    )
+
+
+def _mark_left_view(tracks: list[_Track], fov: FieldOfView) -> None:
+    """Set each track's ``left_view``: its predicted ``(d, δ)`` lies outside ``fov`` (plain floats for a
+    few tracks, one :meth:`FieldOfView.contains` call for many)."""
+    if len(tracks) <= _FEW_TRACKS:
+        r0, r1, a0, a1 = fov.range_min_m, fov.range_max_m, fov.azimuth_min_rad, fov.azimuth_max_rad
+        for t in tracks:
+            r, a = t.x[:2].tolist()
+            t.left_view = not (r0 <= r <= r1 and a0 <= a <= a1)
+        return
+    X = np.array([t.x[:2] for t in tracks])
+    for t, ok in zip(tracks, fov.contains(X[:, 0], X[:, 1]).tolist(), strict=True):
+        t.left_view = not ok
+
+
 def measurements_from_detections(
     detections: Sequence[Detection],
     range_resolution_m: float,
@@ -635,7 +657,7 @@ class GlobalNearestNeighbour:
 
     def associate(self, z_pred, S_pred, z, R) -> Association:
         """Associate predicted measurements ``ẑ (n, 2)`` with covariances ``HPHᵀ (n, 2, 2)`` to
-        measurements ``z (m, 2)`` with ``R (m, 2, 2)``.
+        measurements ``z (m, 2)`` with ``R (m, 2, 2)`` (numpy arrays or nested lists of floats).
 
         Tracks and detections are first split into clusters linked by gated pairs; each cluster is
         solved on its own (the global optimum is the union of the clusters' optima, since no pair links
@@ -644,13 +666,13 @@ class GlobalNearestNeighbour:
         n, m = len(z_pred), len(z)
         if n == 0 or m == 0:
             return Association((), np.zeros((n, m)), tuple(range(n)), tuple(range(m)))
-        z_pred, S_pred, z, R = np.asarray(z_pred), np.asarray(S_pred), np.asarray(z), np.asarray(R)
         if n * m <= _FEW_PAIRS:  # plain floats: numpy's per-call cost outweighs a few pairs' arithmetic
-            d2_rows = _mahalanobis_d2_few(z_pred.tolist(), S_pred.tolist(), z.tolist(), R.tolist())
+            d2_rows = _mahalanobis_d2_few(_as_lists(z_pred), _as_lists(S_pred), _as_lists(z), _as_lists(R))
             d2 = np.array(d2_rows)
             pairs = _distinct_row_minima_few(d2_rows, self.gate_chi2)
             ok = None
         else:
+            z_pred, S_pred, z, R = np.asarray(z_pred), np.asarray(S_pred), np.asarray(z), np.asarray(R)
             d2 = mahalanobis_d2(z_pred, S_pred, z, R)
             ok = np.isfinite(d2) & (d2 <= self.gate_chi2)
             pairs = _distinct_row_minima(d2, ok)
@@ -714,6 +736,11 @@ def _distinct_row_minima(d2: np.ndarray, ok: np.ndarray) -> list[tuple[int, int]
     if len(set(cols)) != len(cols):
         return None
     return list(zip(rows, cols, strict=True))
+
+
+def _as_lists(a) -> list:
+    """Nested lists of floats from an array or from nested lists (returned as they are)."""
+    return a.tolist() if isinstance(a, np.ndarray) else a
 
 
 _FEW_PAIRS = 64  # up to this many track-detection pairs, the association's d² and row minima in plain floats
@@ -838,17 +865,15 @@ def _batch_predict(tracks: list[_Track], X1: np.ndarray, F: np.ndarray, Q: np.nd
         t.Q = Q if Q_shared else Q[k]
 
 
-_TRANSPOSE_3X3 = (0, 3, 6, 1, 4, 7, 2, 5, 8)  # index of element (j, i) for element (i, j), row-major
-
-
 def _predict_few(tracks: list[_Track], X1: list, F: list, Q: list) -> None:
     """:func:`_batch_predict` for a few tracks of 3 states in plain floats: ``X1`` the predicted states,
     ``F`` and ``Q`` row-major 9-tuples, one per track; ``P = F P Fᵀ + Q``, symmetrised, as there."""
     P1 = []
     for t, f, q in zip(tracks, F, Q, strict=True):
-        fpf = mat3_mul(mat3_mul(f, tuple(t.P.ravel().tolist())), tuple(f[i] for i in _TRANSPOSE_3X3))
-        a = [x + y for x, y in zip(fpf, q, strict=True)]  # P = F P Fᵀ + Q
-        P1.append([0.5 * (a[i] + a[j]) for i, j in enumerate(_TRANSPOSE_3X3)])
+        fpf = mat3_mul_transpose(mat3_mul(f, t.P.ravel().tolist()), f)  # F P Fᵀ
+        a0, a1, a2, a3, a4, a5, a6, a7, a8 = (x + y for x, y in zip(fpf, q, strict=True))  # + Q
+        s01, s02, s12 = 0.5 * (a1 + a3), 0.5 * (a2 + a6), 0.5 * (a5 + a7)  # (P + Pᵀ)/2
+        P1.append((a0, s01, s02, s01, a4, s12, s02, s12, a8))
     n = len(tracks)
     X1a = np.array(X1)
     P1a, Fa, Qa = np.array(P1).reshape(n, 3, 3), np.array(F).reshape(n, 3, 3), np.array(Q).reshape(n, 3, 3)
@@ -888,25 +913,34 @@ def _update_one(x: list, P: list, z, R) -> tuple[list, list]:
     structure of ``H = [I₂ 0]`` written out: ``x`` (k), ``P`` (k rows of k), ``z`` (2), ``R`` (2 rows of 2).
 
     ``HP`` is ``P``'s first two rows, so ``(I - KH) P = P - K·P[:2]`` and
-    ``(I - KH) P (I - KH)ᵀ = A - A[:, :2]·Kᵀ`` with ``A = (I - KH) P`` (Joseph form, as filterpy)."""
+    ``(I - KH) P (I - KH)ᵀ = A - A[:, :2]·Kᵀ`` with ``A = (I - KH) P`` (Joseph form, as filterpy).
+    Plain loops: on CPython 3.11 a nested comprehension costs more than the arithmetic it holds."""
     P0, P1 = P[0], P[1]
+    (r00, r01), (r10, r11) = R
     y0, y1 = z[0] - x[0], z[1] - x[1]  # y = z - Hx
-    s00, s01 = P0[0] + R[0][0], P0[1] + R[0][1]  # S = HPHᵀ + R
-    s10, s11 = P1[0] + R[1][0], P1[1] + R[1][1]
+    s00, s01 = P0[0] + r00, P0[1] + r01  # S = HPHᵀ + R
+    s10, s11 = P1[0] + r10, P1[1] + r11
     det = s00 * s11 - s01 * s10
     i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det  # S⁻¹
-    K = [(p[0] * i00 + p[1] * i10, p[0] * i01 + p[1] * i11) for p in P]  # K = PHᵀS⁻¹
-    x1 = [xi + ka * y0 + kb * y1 for xi, (ka, kb) in zip(x, K, strict=True)]  # x = x + Ky
-    A = [
-        [pij - ka * p0j - kb * p1j for pij, p0j, p1j in zip(pi, P0, P1, strict=True)]
-        for pi, (ka, kb) in zip(P, K, strict=True)
-    ]  # (I - KH) P
-    r00, r01, r10, r11 = R[0][0], R[0][1], R[1][0], R[1][1]
-    KR = [(ka * r00 + kb * r10, ka * r01 + kb * r11) for ka, kb in K]
-    P_new = [
-        [ai[j] - ai[0] * kj0 - ai[1] * kj1 + kri0 * kj0 + kri1 * kj1 for j, (kj0, kj1) in enumerate(K)]
-        for ai, (kri0, kri1) in zip(A, KR, strict=True)
-    ]  # (I - KH) P (I - KH)ᵀ + K R Kᵀ
+    K0, K1, x1 = [], [], []
+    for xi, pi in zip(x, P, strict=True):
+        ka, kb = pi[0] * i00 + pi[1] * i10, pi[0] * i01 + pi[1] * i11  # K = PHᵀS⁻¹
+        K0.append(ka)
+        K1.append(kb)
+        x1.append(xi + ka * y0 + kb * y1)  # x = x + Ky
+    k = len(x)
+    P_new = []
+    for i in range(k):
+        pi, ka, kb = P[i], K0[i], K1[i]
+        a0 = pi[0] - ka * P0[0] - kb * P1[0]  # row i of A = (I - KH) P, first two columns
+        a1 = pi[1] - ka * P0[1] - kb * P1[1]
+        kr0, kr1 = ka * r00 + kb * r10, ka * r01 + kb * r11  # row i of K R
+        row = []
+        for j in range(k):
+            kj0, kj1 = K0[j], K1[j]
+            aj = pi[j] - ka * P0[j] - kb * P1[j]
+            row.append(aj - a0 * kj0 - a1 * kj1 + kr0 * kj0 + kr1 * kj1)  # A (I - KH)ᵀ + K R Kᵀ
+        P_new.append(row)
     return x1, P_new
 
 
@@ -915,9 +949,9 @@ def _update(tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
     two tracks: the batched form costs ~75 us at any small count (its numpy calls), the plain-float one
     ~30 us a track (2-core VM, timeit), so they cross near 2 (``_FEW_UPDATES``)."""
     if len(tracks) > _FEW_UPDATES:
-        _batch_update(tracks, Z, R)
+        _batch_update(tracks, np.asarray(Z, float), np.asarray(R, float))
         return
-    for t, z, r in zip(tracks, Z.tolist(), R.tolist(), strict=True):
+    for t, z, r in zip(tracks, _as_lists(Z), _as_lists(R), strict=True):
         x1, P1 = _update_one(t.x.tolist(), t.P.tolist(), z, r)
         t.x, t.P = np.array(x1), np.array(P1)
 
@@ -1095,13 +1129,15 @@ class NavAidedPredictor:
         """``(X1, F, Q, valid, rates)`` of a few tracks, one at a time (:meth:`_transition_one`), as lists
         (of 3-tuples, row-major 9-tuples, bools and rate pairs)."""
         lo, hi = self._height_limits(step, altitude_m)
-        Q_fb = tuple(self._fallback_noise(dt).ravel().tolist())
+        Q_fb = None
         eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         X1, F, Q, valid, rates = [], [], [], [], []
         for t in tracks:
             x = t.x.tolist()
             one = self._transition_one(x, step, lo, hi, sigma, dt)
             if one is None:  # fallback: constant velocity at the last flow rates
+                if Q_fb is None:
+                    Q_fb = tuple(self._fallback_noise(dt).ravel().tolist())
                 r0, r1 = float(t.rates[0]), float(t.rates[1])
                 X1.append((x[0] + r0 * dt, x[1] + r1 * dt, x[2]))
                 F.append(eye)
@@ -1362,7 +1398,11 @@ class Tracker:
         return float(np.sqrt(np.mean(e * e))) if e.size else math.nan
 
     def step(self, scan: Scan) -> TrackerStep:
-        """Predict every track to ``scan.stamp_ns``, associate, update, manage, alert."""
+        """Predict every track to ``scan.stamp_ns``, associate, update, manage, alert.
+
+        With a few tracks and detections (up to ``_FEW_PAIRS`` pairs) the predicted measurements, the
+        gate, the errors and the update's inputs stay plain floats (nested lists), above that numpy
+        arrays: the same equations, numpy's per-call cost being most of a few tracks' arithmetic."""
         prev = self._previous
         if prev is not None:
             dt = (int(scan.stamp_ns) - int(prev.stamp_ns)) * 1e-9
@@ -1374,60 +1414,56 @@ class Tracker:
             for t in self._tracks:
                 t.age += 1
         tracks = self._tracks
-        if tracks:
-            X = np.array([t.x for t in tracks])[:, :2]  # H x, H = [I 0]
-            S_all = np.array([t.P for t in tracks])[:, :2, :2]  # H P Hᵀ
-        else:
-            X, S_all = np.zeros((0, 2)), np.zeros((0, 2, 2))
         fov = scan.field_of_view
         if fov is not None and tracks:
-            for t, ok in zip(tracks, fov.contains(X[:, 0], X[:, 1]).tolist(), strict=True):
-                t.left_view = not ok
-        active_idx = [k for k, t in enumerate(tracks) if not t.left_view]
-        if len(active_idx) == len(tracks):
-            active, z_pred, S_pred = tracks, X, S_all
-        else:
-            active = [tracks[k] for k in active_idx]
-            z_pred, S_pred = X[active_idx], S_all[active_idx]
-
+            _mark_left_view(tracks, fov)
+        active = [t for t in tracks if not t.left_view]
         meas = scan.measurements
-        z = np.array([(mm.range_m, mm.azimuth_rad) for mm in meas]) if meas else np.zeros((0, 2))
-        R = np.array([mm.covariance for mm in meas]) if meas else np.zeros((0, 2, 2))
+        few = len(active) * len(meas) <= _FEW_PAIRS
+        if few:  # H x and H P Hᵀ (H = [I 0]) of every active track, the measurements and their R
+            z_pred = [t.x[:2].tolist() for t in active]
+            S_pred = [t.P[:2, :2].tolist() for t in active]
+            z = [[mm.range_m, mm.azimuth_rad] for mm in meas]
+            R = [mm.covariance.tolist() for mm in meas]
+        else:
+            z_pred = np.array([t.x[:2] for t in active]) if active else np.zeros((0, 2))
+            S_pred = np.array([t.P[:2, :2] for t in active]) if active else np.zeros((0, 2, 2))
+            z = np.array([(mm.range_m, mm.azimuth_rad) for mm in meas]) if meas else np.zeros((0, 2))
+            R = np.array([mm.covariance for mm in meas]) if meas else np.zeros((0, 2, 2))
         assoc = self.associator.associate(z_pred, S_pred, z, R)
 
         errors = []
         matched: dict[int, int] = {}
         if assoc.pairs:
-            ti = np.array([i for i, _ in assoc.pairs])
-            mj = np.array([j for _, j in assoc.pairs])
-            zp, zm = z_pred[ti], z[mj]
-            # fan plane (paper eq. 1): x = d sin δ, y = d cos δ
-            err = fan_plane_distance_m(zp[:, 0], zp[:, 1], zm[:, 0], zm[:, 1]).tolist()
+            ti = [i for i, _ in assoc.pairs]
+            mj = [j for _, j in assoc.pairs]
+            if few:
+                zp, zm, Rm = [z_pred[i] for i in ti], [z[j] for j in mj], [R[j] for j in mj]
+                # fan plane (paper eq. 1): x = d sin δ, y = d cos δ
+                err = [_fan_plane_distance_one(p[0], p[1], q[0], q[1]) for p, q in zip(zp, zm, strict=True)]
+            else:
+                zp_a, zm, Rm = z_pred[ti], z[mj], R[mj]
+                err = fan_plane_distance_m(zp_a[:, 0], zp_a[:, 1], zm[:, 0], zm[:, 1]).tolist()
+                zp = zp_a.tolist()
             for k, (i, j) in enumerate(assoc.pairs):
                 t = active[i]
                 if t.status == "confirmed":
+                    p = zp[k]
                     errors.append(
-                        PredictionError(
-                            scan.stamp_ns,
-                            t.track_id,
-                            err[k],
-                            t.nav_degraded,
-                            float(zp[k, 0]),
-                            float(zp[k, 1]),
-                            j,
-                        )
+                        PredictionError(scan.stamp_ns, t.track_id, err[k], t.nav_degraded, p[0], p[1], j)
                     )
                 t.hits += 1
                 t.misses = 0
                 matched[t.track_id] = j
-            self.predictor.update([active[i] for i in ti.tolist()], zm, R[mj])
-        for t in self._tracks:
-            if t.track_id not in matched and prev is not None:
-                t.misses += 1
+            self.predictor.update([active[i] for i in ti], zm, Rm)
+        if prev is not None:
+            for t in tracks:
+                if t.track_id not in matched:
+                    t.misses += 1
 
         reported: list[TrackState] = []
         keep: list[_Track] = []
-        for t in self._tracks:
+        for t in tracks:
             if t.status == "tentative":
                 status = "drop" if t.left_view else self.initiator.review(t)
                 if status == "drop":
@@ -1451,30 +1487,31 @@ class Tracker:
         self._previous = scan
         self.prediction_errors.extend(errors)
 
-        states = sorted(
-            [self._snapshot(t, t.status, matched) for t in keep] + reported, key=lambda s: s.track_id
-        )
+        states = [self._snapshot(t, t.status, matched) for t in keep]  # in id order: ids only grow
+        if reported:
+            states = sorted(states + reported, key=lambda s: s.track_id)
         alerts = self.alerter.alerts(scan, states) if self.alerter is not None else ()
         return TrackerStep(
             scan.stamp_ns, tuple(states), alerts, tuple(errors), tuple(assoc.unassigned_measurements)
         )
 
     def _snapshot(self, t: _Track, status: str, matched: dict[int, int]) -> TrackState:
+        x = t.x.tolist()
         return TrackState(
-            track_id=t.track_id,
-            status=status,  # type: ignore[arg-type]
-            model=self.predictor.model,  # type: ignore[arg-type]
-            range_m=float(t.x[0]),
-            azimuth_rad=float(t.x[1]),
-            covariance=t.P[:2, :2].copy(),
-            range_rate_mps=float(t.rates[0]),
-            azimuth_rate_radps=float(t.rates[1]),
-            hits=t.hits,
-            misses=t.misses,
-            age=t.age,
-            nav_degraded=t.nav_degraded,
-            measurement_index=matched.get(t.track_id, -1),
-            height_m=float(t.x[2]) if self.predictor.model == "nav_aided" else math.nan,
+            t.track_id,
+            status,  # type: ignore[arg-type]
+            self.predictor.model,  # type: ignore[arg-type]
+            x[0],
+            x[1],
+            t.P[:2, :2].copy(),
+            float(t.rates[0]),
+            float(t.rates[1]),
+            t.hits,
+            t.misses,
+            t.age,
+            t.nav_degraded,
+            matched.get(t.track_id, -1),
+            x[2] if self.predictor.model == "nav_aided" else math.nan,
         )
 
 

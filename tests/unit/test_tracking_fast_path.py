@@ -271,3 +271,94 @@ def test_few_pair_association_equals_the_numpy_one(monkeypatch):
         ok = ref.d2 <= gnn.gate_chi2
         n_conflicts += tracking._distinct_row_minima(ref.d2, ok) is None
     assert n_conflicts > 20  # the cluster solver ran behind both
+
+
+def test_mat3_mul_transpose_is_a_times_b_transposed():
+    rng = np.random.default_rng(18)
+    for _ in range(50):
+        A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
+        got = g.mat3_mul_transpose(tuple(A.ravel()), tuple(B.ravel()))
+        np.testing.assert_allclose(np.reshape(got, (3, 3)), A @ B.T, rtol=1e-14, atol=1e-15)
+
+
+def test_fan_plane_distance_one_equals_the_numpy_one():
+    rng = np.random.default_rng(19)
+    ra, rb = rng.uniform(0.5, 40.0, (2, 200))
+    aa, ab = rng.uniform(-0.8, 0.8, (2, 200))
+    ref = tracking.fan_plane_distance_m(ra, aa, rb, ab)
+    got = [tracking._fan_plane_distance_one(*v) for v in zip(ra, aa, rb, ab, strict=True)]
+    np.testing.assert_allclose(got, ref, rtol=1e-14)
+
+
+# ---- the whole step -------------------------------------------------------------------------
+
+
+def _cluttered_scans(rng, n_targets=6, n_pings=40):
+    """Scans of still seafloor targets seen from a turning vehicle, with misses, clutter, targets that
+    leave the view, a field of view and two pings without navigation (every branch of the step)."""
+    from services.obstacle_tracker.tracking import FieldOfView, Measurement
+
+    mount = g.SonarMount(tilt_rad=np.deg2rad(25.0), lever_arm_m=(0.5, 0.0, 0.2))
+    d = rng.uniform(4.0, 11.0, n_targets)
+    a = rng.uniform(-0.4, 0.4, n_targets)
+    fov = FieldOfView(2.0, 12.0, -0.45, 0.45)
+    R_cov = np.diag([0.03**2, 0.005**2])
+    R_cov[0, 1] = R_cov[1, 0] = 2e-5
+    scans, nav = [], NavKinematics(0.0, 0.0, 0.0, np.array([0.0, 0.0, 0.08]), np.array([1.0, 0.1, 0.0]), 3.0)
+    for k in range(n_pings):
+        nav_k = None if k in (17, 18) else nav
+        if k:  # targets drift as still points would, roughly (exactness is not the point here)
+            p = predict_polar(d, a, nav, mount, 0.1)
+            d, a = np.where(p.valid, p.range_m, d - 0.1), np.where(p.valid, p.azimuth_rad, a)
+        meas = [
+            Measurement(float(d[i] + rng.normal(0, 0.02)), float(a[i] + rng.normal(0, 0.004)), R_cov, i)
+            for i in range(n_targets)
+            if rng.uniform() > 0.15 and fov.contains(d[i], a[i])
+        ]
+        for _ in range(int(rng.integers(0, 3))):  # clutter
+            meas.append(Measurement(rng.uniform(3.0, 11.0), rng.uniform(-0.4, 0.4), R_cov, len(meas)))
+        scans.append(Scan(1_000_000_000 + k * 100_000_000, tuple(meas), nav_k, field_of_view=fov))
+    return scans, mount
+
+
+@pytest.mark.parametrize("model", ["nav_aided", "constant_velocity"])
+def test_whole_step_with_plain_floats_equals_the_numpy_step(monkeypatch, model):
+    """Every fast path on (few tracks, pairs and updates in plain floats) against every one off, through
+    whole tracker runs: the same tracks, statuses, associations and errors, values to rounding."""
+    rng = np.random.default_rng(20)
+    scans, mount = _cluttered_scans(rng)
+
+    def run(fast: bool):
+        for name, fast_value in (("_FEW_TRACKS", 1000), ("_FEW_PAIRS", 10**6), ("_FEW_UPDATES", 1000)):
+            monkeypatch.setattr(tracking, name, fast_value if fast else 0)
+        predictor = NavAidedPredictor(mount) if model == "nav_aided" else ConstantVelocityPredictor()
+        tracker = tracking.Tracker(predictor)
+        return [tracker.step(s) for s in scans], tracker
+
+    fast, fast_tracker = run(True)
+    slow, slow_tracker = run(False)
+    n_lost = n_left = 0
+    for a, b in zip(fast, slow, strict=True):
+        assert [t.track_id for t in a.tracks] == [t.track_id for t in b.tracks]
+        assert a.unassigned_measurements == b.unassigned_measurements
+        for ta, tb in zip(a.tracks, b.tracks, strict=True):
+            assert (ta.status, ta.hits, ta.misses, ta.age, ta.measurement_index, ta.nav_degraded) == (
+                tb.status, tb.hits, tb.misses, tb.age, tb.measurement_index, tb.nav_degraded
+            )  # fmt: skip
+            np.testing.assert_allclose(
+                [ta.range_m, ta.azimuth_rad, ta.range_rate_mps, ta.azimuth_rate_radps],
+                [tb.range_m, tb.azimuth_rad, tb.range_rate_mps, tb.azimuth_rate_radps],
+                rtol=1e-9,
+                atol=1e-12,
+            )
+            np.testing.assert_allclose(ta.covariance, tb.covariance, rtol=1e-8, atol=1e-15)
+            n_lost += ta.status == "lost"
+        assert [(e.track_id, e.measurement_index) for e in a.prediction_errors] == [
+            (e.track_id, e.measurement_index) for e in b.prediction_errors
+        ]
+        np.testing.assert_allclose(
+            [e.error_m for e in a.prediction_errors], [e.error_m for e in b.prediction_errors], rtol=1e-9
+        )
+        n_left += sum(t.left_view for t in fast_tracker._tracks)
+    assert len(fast_tracker.prediction_errors) > 100 and n_lost > 0  # a real run, tracks lost as well
+    assert fast_tracker.n_dropped_tentative == slow_tracker.n_dropped_tentative > 0
