@@ -614,6 +614,57 @@ def solve_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows[order], cols[order]
 
 
+def _solve_assignment_few(cost: list[list[float]]) -> list[tuple[int, int]]:
+    """:func:`solve_assignment` on a small finite cost matrix of nested lists, in plain floats: the same
+    algorithm step for step (first of equal minima, same dual updates), so the same assignment, as
+    ``(row, col)`` pairs sorted by row. For a cluster of a few tracks, where numpy's per-call cost in
+    the O(n²m) inner loop is most of the time."""
+    transposed = len(cost) > len(cost[0])
+    C = [list(col) for col in zip(*cost, strict=True)] if transposed else cost
+    n, m = len(C), len(C[0])
+    inf = math.inf
+    u = [0.0] * (n + 1)
+    v = [0.0] * (m + 1)
+    p = [0] * (m + 1)  # p[j]: row (1-based) assigned to column j; column 0 is the virtual start
+    way = [0] * (m + 1)
+    for i in range(1, n + 1):
+        p[0] = i
+        j0 = 0
+        minv = [inf] * (m + 1)
+        used = [False] * (m + 1)
+        while True:
+            used[j0] = True
+            i0 = p[j0]
+            row, u_i0 = C[i0 - 1], u[i0]
+            delta, j1 = inf, 0
+            for j in range(1, m + 1):
+                if not used[j]:
+                    cur = row[j - 1] - u_i0 - v[j]  # reduced cost from row i0 to column j
+                    if cur < minv[j]:
+                        minv[j] = cur
+                        way[j] = j0
+                    if minv[j] < delta:
+                        delta, j1 = minv[j], j
+            for j in range(m + 1):  # dual update along the tree
+                if used[j]:
+                    u[p[j]] += delta
+                    v[j] -= delta
+                elif j:
+                    minv[j] -= delta
+            j0 = j1
+            if p[j0] == 0:
+                break
+        while j0:  # augment along the path
+            j1 = way[j0]
+            p[j0] = p[j1]
+            j0 = j1
+    pairs = [(p[j] - 1, j - 1) for j in range(1, m + 1) if p[j]]
+    if transposed:
+        pairs = [(c, r) for r, c in pairs]
+    pairs.sort()
+    return pairs
+
+
 # --------------------------------------------------------------------------------------------
 # Association
 # --------------------------------------------------------------------------------------------
@@ -691,10 +742,19 @@ class GlobalNearestNeighbour:
         )
 
     def _by_clusters(self, d2, ok) -> list[tuple[int, int]]:
+        """Each cluster solved on its own: a lone pair directly, a small cluster in plain floats
+        (:meth:`_solve_cluster_few`, up to ``_FEW_CLUSTER_COSTS`` cost entries), a large one by
+        :meth:`_solve_cluster`."""
         pairs: list[tuple[int, int]] = []
         for tracks, meas in _clusters(ok):
             if len(tracks) == 1 and len(meas) == 1:
                 pairs.append((tracks[0], meas[0]))
+            elif len(tracks) * (len(meas) + len(tracks)) <= _FEW_CLUSTER_COSTS:
+                sub = d2[tracks][:, meas].tolist()
+                best = _distinct_row_minima_few(sub, self.gate_chi2)
+                if best is None:
+                    best = self._solve_cluster_few(sub)
+                pairs.extend((tracks[i], meas[j]) for i, j in best)
             else:
                 sub = _distinct_row_minima(d2[np.ix_(tracks, meas)], ok[np.ix_(tracks, meas)])
                 if sub is not None:
@@ -702,6 +762,19 @@ class GlobalNearestNeighbour:
                 else:
                     pairs.extend(self._solve_cluster(d2, ok, tracks, meas))
         return pairs
+
+    def _solve_cluster_few(self, d2: list[list[float]]) -> list[tuple[int, int]]:
+        """:meth:`_solve_cluster` on one cluster's ``d²`` (nested lists, the cluster's own indices), in
+        plain floats (:func:`_solve_assignment_few`): the same cost matrix ``[D² | 2γ·I]``."""
+        gate = self.gate_chi2
+        big = 4.0 * gate + 1.0  # worse than any dummy (2·gate): never chosen
+        n, m = len(d2), len(d2[0])
+        C = []
+        for i, row in enumerate(d2):
+            dummies = [big] * n
+            dummies[i] = 2.0 * gate  # track i unassigned
+            C.append([v if v <= gate else big for v in row] + dummies)
+        return [(i, j) for i, j in _solve_assignment_few(C) if j < m and d2[i][j] <= gate]
 
     def _solve_cluster(self, d2, ok, tracks: list[int], meas: list[int]) -> list[tuple[int, int]]:
         """Optimal assignment inside one cluster, "unassigned" allowed at the gate's cost on each side.
@@ -743,6 +816,10 @@ def _as_lists(a) -> list:
     return a.tolist() if isinstance(a, np.ndarray) else a
 
 
+# Up to this many cost entries (n·(m + n)), a cluster is solved in plain floats: timeit on the 2-core VM,
+# square clusters, plain against numpy: 2 tracks 12 vs 175 us, 8 tracks 94 vs 770 us, 24 tracks 1.4 vs
+# 4.7 ms (numpy pays ~10 calls per inner step whatever the size).
+_FEW_CLUSTER_COSTS = 1200
 _FEW_PAIRS = 64  # up to this many track-detection pairs, the association's d² and row minima in plain floats
 
 
@@ -845,7 +922,7 @@ class _Track:
 # numpy calls) plus a few us a track, the plain-float one ~30-40 us a track, so they cross near 20.
 # The two forms are the same equations and agree to rounding (tests/unit/test_tracking_fast_path.py).
 _FEW_TRACKS = 20
-_FEW_UPDATES = 2  # the same for the Kalman update alone (:func:`_update`)
+_FEW_UPDATES = 4  # the same for the Kalman update alone (:func:`_update`)
 
 
 def _batch_predict(tracks: list[_Track], X1: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
@@ -945,9 +1022,9 @@ def _update_one(x: list, P: list, z, R) -> tuple[list, list]:
 
 
 def _update(tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
-    """The Kalman update of :func:`_batch_update`, one track at a time (:func:`_update_one`) for one or
-    two tracks: the batched form costs ~75 us at any small count (its numpy calls), the plain-float one
-    ~30 us a track (2-core VM, timeit), so they cross near 2 (``_FEW_UPDATES``)."""
+    """The Kalman update of :func:`_batch_update`, one track at a time (:func:`_update_one`) for up to
+    ``_FEW_UPDATES`` tracks: the batched form costs ~75-90 us at any small count (its numpy calls), the
+    plain-float one ~15 us a track with its conversions (2-core VM, timeit), so they cross near 5."""
     if len(tracks) > _FEW_UPDATES:
         _batch_update(tracks, np.asarray(Z, float), np.asarray(R, float))
         return

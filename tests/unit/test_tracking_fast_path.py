@@ -362,3 +362,52 @@ def test_whole_step_with_plain_floats_equals_the_numpy_step(monkeypatch, model):
         n_left += sum(t.left_view for t in fast_tracker._tracks)
     assert len(fast_tracker.prediction_errors) > 100 and n_lost > 0  # a real run, tracks lost as well
     assert fast_tracker.n_dropped_tentative == slow_tracker.n_dropped_tentative > 0
+
+
+def test_plain_float_assignment_equals_solve_assignment():
+    """Same algorithm, same steps: the same assignment, ties included (integer costs), either shape."""
+    rng = np.random.default_rng(21)
+    for k in range(400):
+        n, m = int(rng.integers(1, 8)), int(rng.integers(1, 8))
+        C = rng.integers(0, 4, (n, m)).astype(float) if k % 2 else rng.uniform(0.0, 20.0, (n, m))
+        rows, cols = tracking.solve_assignment(C)
+        assert tracking._solve_assignment_few(C.tolist()) == list(
+            zip(rows.tolist(), cols.tolist(), strict=True)
+        )
+
+
+def test_plain_float_clusters_equal_the_numpy_ones(monkeypatch):
+    """Crowded scenes (clusters of several tracks sharing detections): the clusters solved in plain
+    floats against numpy's, the same pairs; and both optimal (brute force over every assignment)."""
+    import itertools
+
+    rng = np.random.default_rng(22)
+    gnn = tracking.GlobalNearestNeighbour(tracking.chi2_gate_2dof(0.99))
+    n_solved = 0
+    for _ in range(150):
+        n, m = int(rng.integers(2, 6)), int(rng.integers(2, 6))
+        z_pred = rng.uniform([8.0, -0.03], [8.2, 0.03], (n, 2))
+        z = rng.uniform([8.0, -0.03], [8.2, 0.03], (m, 2))
+        S = np.array([np.diag(rng.uniform([1e-3, 1e-5], [4e-3, 4e-5])) for _ in range(n)])
+        R = np.array([np.diag([4e-4, 1e-5])] * m)
+        monkeypatch.setattr(tracking, "_FEW_PAIRS", 0)
+        monkeypatch.setattr(tracking, "_FEW_CLUSTER_COSTS", 10**6)
+        few = gnn.associate(z_pred, S, z, R)
+        monkeypatch.setattr(tracking, "_FEW_CLUSTER_COSTS", 0)
+        ref = gnn.associate(z_pred, S, z, R)
+        assert few.pairs == ref.pairs and few.unassigned_measurements == ref.unassigned_measurements
+        ok = ref.d2 <= gnn.gate_chi2
+        if tracking._distinct_row_minima(ref.d2, ok) is not None:
+            continue
+        n_solved += 1
+
+        def cost(pairs, d2=ref.d2, n_free=n + m):  # Σ d² + γ per unassigned track or detection
+            return sum(d2[i, j] for i, j in pairs) + gnn.gate_chi2 * (n_free - 2 * len(pairs))
+
+        best = math.inf
+        for cols in itertools.product(range(-1, m), repeat=n):  # -1: track unassigned
+            taken = [c for c in cols if c >= 0]
+            if len(set(taken)) == len(taken) and all(ok[i, c] for i, c in enumerate(cols) if c >= 0):
+                best = min(best, cost([(i, c) for i, c in enumerate(cols) if c >= 0]))
+        assert cost(few.pairs) == pytest.approx(best, rel=1e-12)
+    assert n_solved > 40  # the solver ran, not only the row minima
