@@ -4,12 +4,12 @@ Run: ``.venv/bin/python bench/bench_tracking.py``. Single-threaded (BLAS threads
 
 For 1, 10, 30 and 100 still seafloor targets seen by a DIDSON-like sonar on a moving vehicle, one
 :meth:`Tracker.step` per ping (predict every track with the theoretical flow, gate, assign, update
-each filterpy filter, manage) is timed for the nav-aided EKF and for the constant-velocity baseline,
-side by side in one run, and divided by the number of confirmed tracks updated. The contract's floor is
-100 us per track update (nav-aided) on one core: a PASS/FAIL line says how it went. The first few pings
-(confirmation) are excluded; the scene is exact (projection of fixed world points), so every track is
-updated every ping. The nav-aided cost per ping is also split into its fixed part (one track) and the
-marginal cost of each further track (from 1 to 100 tracks).
+the Kalman filters, manage, build the track snapshots) is timed for the nav-aided EKF and for the
+constant-velocity baseline, side by side in one run, and divided by the number of confirmed tracks
+updated. The contract's floor is 100 us per track update (nav-aided) on one core: a PASS/FAIL line
+says how it went. The first few pings (confirmation) are excluded; the scene is exact (projection of
+fixed world points), so every track is updated every ping. The nav-aided cost per ping is also split
+into its fixed part (one track) and the marginal cost of each further track (from 1 to 100 tracks).
 """
 
 from __future__ import annotations

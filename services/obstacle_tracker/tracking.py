@@ -62,8 +62,9 @@ cost with one filter object per track.
 
 Association: Mahalanobis gate ``yᵀS⁻¹y ≤ γ`` (χ² with 2 degrees of freedom, :func:`chi2_gate_2dof`),
 then one global assignment over all tracks and detections (:func:`solve_assignment`, the shortest
-augmenting path form of the Hungarian / Jonker-Volgenant algorithm, pure numpy), with "not assigned"
-allowed at the gate's cost. Track management: a detection no track takes starts a *tentative* track;
+augmenting path form of the Hungarian / Jonker-Volgenant algorithm, pure numpy; split into clusters of
+gated pairs, small ones solved by its plain-float twin), with "not assigned" allowed at the gate's cost.
+Track management: a detection no track takes starts a *tentative* track;
 ``M`` hits in its first ``N`` pings confirm it, else it is dropped; a *confirmed* track is *lost* after
 ``K`` consecutive misses or when it is predicted out of the field of view (reported once as lost, then
 removed). A ping without detections is a defined step: every track is predicted and takes a miss.

@@ -247,6 +247,16 @@ def test_few_track_update_equals_the_batched_one(monkeypatch, model):
         assert not np.allclose(few[1].x, tracks[1].x)  # the update moved the state
 
 
+def _crowded_scene(rng, n: int, m: int, range_spread_m: float, azimuth_half_rad: float, r_corr=2e-6):
+    """``n`` predicted tracks and ``m`` detections packed in a small patch (8 m ahead): ``(ẑ, S, z, R)``."""
+    lo, hi = [8.0, -azimuth_half_rad], [8.0 + range_spread_m, azimuth_half_rad]
+    z_pred, z = rng.uniform(lo, hi, (n, 2)), rng.uniform(lo, hi, (m, 2))
+    S = np.array([np.diag(rng.uniform([1e-3, 1e-5], [4e-3, 4e-5])) for _ in range(n)])
+    R = np.array([np.diag([4e-4, 1e-5])] * m)
+    R[:, 0, 1] = R[:, 1, 0] = r_corr
+    return z_pred, S, z, R
+
+
 def test_few_pair_association_equals_the_numpy_one(monkeypatch):
     """Gated global nearest neighbour with d² and row minima in plain floats (a few pairs) against the
     numpy path, on crowded random scenes (shared nearest detections, unassigned on both sides)."""
@@ -255,11 +265,7 @@ def test_few_pair_association_equals_the_numpy_one(monkeypatch):
     n_conflicts = 0
     for _ in range(200):
         n, m = int(rng.integers(1, 7)), int(rng.integers(1, 7))
-        z_pred = rng.uniform([8.0, -0.05], [8.3, 0.05], (n, 2))
-        z = rng.uniform([8.0, -0.05], [8.3, 0.05], (m, 2))
-        S = np.array([np.diag(rng.uniform([1e-3, 1e-5], [4e-3, 4e-5])) for _ in range(n)])
-        R = np.array([np.diag([4e-4, 1e-5])] * m)
-        R[:, 0, 1] = R[:, 1, 0] = 2e-6
+        z_pred, S, z, R = _crowded_scene(rng, n, m, 0.3, 0.05)
         monkeypatch.setattr(tracking, "_FEW_PAIRS", 64)
         few = gnn.associate(z_pred, S, z, R)
         monkeypatch.setattr(tracking, "_FEW_PAIRS", 0)
@@ -386,10 +392,7 @@ def test_plain_float_clusters_equal_the_numpy_ones(monkeypatch):
     n_solved = 0
     for _ in range(150):
         n, m = int(rng.integers(2, 6)), int(rng.integers(2, 6))
-        z_pred = rng.uniform([8.0, -0.03], [8.2, 0.03], (n, 2))
-        z = rng.uniform([8.0, -0.03], [8.2, 0.03], (m, 2))
-        S = np.array([np.diag(rng.uniform([1e-3, 1e-5], [4e-3, 4e-5])) for _ in range(n)])
-        R = np.array([np.diag([4e-4, 1e-5])] * m)
+        z_pred, S, z, R = _crowded_scene(rng, n, m, 0.2, 0.03, r_corr=0.0)
         monkeypatch.setattr(tracking, "_FEW_PAIRS", 0)
         monkeypatch.setattr(tracking, "_FEW_CLUSTER_COSTS", 10**6)
         few = gnn.associate(z_pred, S, z, R)
