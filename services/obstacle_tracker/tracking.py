@@ -472,7 +472,7 @@ def _mark_left_view(tracks: list[_Track], fov: FieldOfView) -> None:
     if len(tracks) <= _FEW_TRACKS:
         r0, r1, a0, a1 = fov.range_min_m, fov.range_max_m, fov.azimuth_min_rad, fov.azimuth_max_rad
         for t in tracks:
-            r, a = t.x[:2].tolist()
+            r, a = t.state_lists()[0][:2]
             t.left_view = not (r0 <= r <= r1 and a0 <= a <= a1)
         return
     X = np.array([t.x[:2] for t in tracks])
@@ -891,29 +891,100 @@ def _clusters(ok: np.ndarray) -> list[tuple[list[int], list[int]]]:
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass
 class _Track:
     """A live track (internal): its filter state and management counters.
 
     ``x``, ``P``: the state and its covariance after the last update (nav-aided ``[d, δ, h]``,
-    constant velocity ``[d, δ, ḋ, δ̇]``). ``x_prior``, ``P_prior``, ``F``, ``Q``: the last prediction
-    (filterpy's attribute names, kept for inspection and tests).
+    constant velocity ``[d, δ, ḋ, δ̇]``), numpy arrays. ``x_prior``, ``P_prior``, ``F``, ``Q``: the last
+    prediction (filterpy's attribute names, kept for inspection and tests; ``None`` before the first).
+
+    The state is held in whichever form the last writer used: numpy arrays (the batched path, or a
+    caller that set ``x``/``P``) or plain floats (the few-track path: ``x`` a list, ``P`` a list of
+    rows), so that the plain-float path does not convert numpy <-> floats every ping. Reading ``x`` or
+    ``P`` makes the numpy form the authority (a caller may change it in place); :meth:`state_lists`
+    reads the plain form, :meth:`set_state_lists` writes it.
     """
 
-    track_id: int
-    x: np.ndarray
-    P: np.ndarray
-    status: str = "tentative"
-    hits: int = 1
-    misses: int = 0
-    age: int = 1
-    nav_degraded: bool = False
-    rates: np.ndarray = field(default_factory=lambda: np.zeros(2))  # last (ḋ, δ̇) of the prediction
-    left_view: bool = False
-    x_prior: np.ndarray | None = None
-    P_prior: np.ndarray | None = None
-    F: np.ndarray | None = None
-    Q: np.ndarray | None = None
+    __slots__ = (
+        "track_id", "status", "hits", "misses", "age", "nav_degraded", "rates", "left_view",
+        "_x", "_P", "_xl", "_Pl", "_prior",
+    )  # fmt: skip
+
+    def __init__(
+        self,
+        track_id: int,
+        x: np.ndarray,
+        P: np.ndarray,
+        status: str = "tentative",
+        hits: int = 1,
+        misses: int = 0,
+        age: int = 1,
+        nav_degraded: bool = False,
+        rates=(0.0, 0.0),
+        left_view: bool = False,
+    ) -> None:
+        self.track_id, self.status, self.hits, self.misses, self.age = track_id, status, hits, misses, age
+        self.nav_degraded, self.left_view = nav_degraded, left_view
+        self.rates = rates  # last (ḋ, δ̇) of the prediction: any pair of floats
+        self._x, self._P = x, P
+        self._xl = self._Pl = None
+        self._prior = None  # (x_prior, P_prior, F, Q) as their writer left them
+
+    @property
+    def x(self) -> np.ndarray:
+        if self._x is None:
+            self._x, self._xl = np.array(self._xl), None
+        return self._x
+
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self._x, self._xl = value, None
+
+    @property
+    def P(self) -> np.ndarray:
+        if self._P is None:
+            self._P, self._Pl = np.array(self._Pl), None
+        return self._P
+
+    @P.setter
+    def P(self, value: np.ndarray) -> None:
+        self._P, self._Pl = value, None
+
+    def state_lists(self) -> tuple[list[float], list[list[float]]]:
+        """``(x, P)`` in plain floats (a list, a list of rows); not to be changed in place."""
+        xl = self._x.tolist() if self._xl is None else self._xl
+        Pl = self._P.tolist() if self._Pl is None else self._Pl
+        return xl, Pl
+
+    def set_state_lists(self, x: list[float], P: list[list[float]]) -> None:
+        """Set the state in plain floats (the numpy form is built only if ``x`` or ``P`` is read)."""
+        self._xl, self._Pl, self._x, self._P = x, P, None, None
+
+    def position_covariance(self) -> np.ndarray:
+        """``H P Hᵀ``: the ``(2, 2)`` covariance of ``(d, δ)``, a new array."""
+        if self._Pl is not None:
+            P0, P1 = self._Pl[0], self._Pl[1]
+            return np.array(((P0[0], P0[1]), (P1[0], P1[1])))
+        return self._P[:2, :2].copy()
+
+    def set_prior(self, x, P, F, Q) -> None:
+        """The last prediction: arrays, or plain floats (``x`` a sequence, ``P``, ``F``, ``Q`` row-major
+        flat or as rows); read back as arrays by ``x_prior``, ``P_prior``, ``F``, ``Q``."""
+        self._prior = (x, P, F, Q)
+
+    def _prior_part(self, i: int) -> np.ndarray | None:
+        if self._prior is None:
+            return None
+        value = self._prior[i]
+        if isinstance(value, np.ndarray):
+            return value
+        k = len(self._prior[0])
+        return np.asarray(value, float) if i == 0 else np.asarray(value, float).reshape(k, k)
+
+    x_prior = property(lambda self: self._prior_part(0), doc="The predicted state ``f(x)`` (numpy).")
+    P_prior = property(lambda self: self._prior_part(1), doc="The predicted covariance (numpy).")
+    F = property(lambda self: self._prior_part(2), doc="The last prediction's ``F`` (numpy).")
+    Q = property(lambda self: self._prior_part(3), doc="The last prediction's ``Q`` (numpy).")
 
 
 # Up to this many tracks the nav-aided prediction works track by track in plain floats (flow,
@@ -922,6 +993,8 @@ class _Track:
 # timeit): the vectorised nav-aided prediction costs ~0.5-0.8 ms a ping whatever the count (its ~60
 # numpy calls) plus a few us a track, the plain-float one ~30-40 us a track, so they cross near 20.
 # The two forms are the same equations and agree to rounding (tests/unit/test_tracking_fast_path.py).
+# The constant-velocity prediction uses the same bound (timeit: batched ~25 us a ping + ~3 us a track,
+# plain floats by _constant_velocity_predict_one ~2 + ~3.3 us a track: they cross near 80).
 _FEW_TRACKS = 20
 _FEW_UPDATES = 4  # the same for the Kalman update alone (:func:`_update`)
 
@@ -937,28 +1010,24 @@ def _batch_predict(tracks: list[_Track], X1: np.ndarray, F: np.ndarray, Q: np.nd
     P1 = 0.5 * (P1 + np.swapaxes(P1, -1, -2))
     F_shared, Q_shared = F.ndim == 2, Q.ndim == 2
     for k, t in enumerate(tracks):
-        t.x = t.x_prior = X1[k]
-        t.P = t.P_prior = P1[k]
-        t.F = F if F_shared else F[k]
-        t.Q = Q if Q_shared else Q[k]
+        t.x, t.P = X1[k], P1[k]
+        t.set_prior(X1[k], P1[k], F if F_shared else F[k], Q if Q_shared else Q[k])
 
 
 def _predict_few(tracks: list[_Track], X1: list, F: list, Q: list) -> None:
     """:func:`_batch_predict` for a few tracks of 3 states in plain floats: ``X1`` the predicted states,
     ``F`` and ``Q`` row-major 9-tuples, one per track; ``P = F P Fᵀ + Q``, symmetrised, as there."""
-    P1 = []
-    for t, f, q in zip(tracks, F, Q, strict=True):
-        fpf = mat3_mul_transpose(mat3_mul(f, t.P.ravel().tolist()), f)  # F P Fᵀ
-        a0, a1, a2, a3, a4, a5, a6, a7, a8 = (x + y for x, y in zip(fpf, q, strict=True))  # + Q
-        s01, s02, s12 = 0.5 * (a1 + a3), 0.5 * (a2 + a6), 0.5 * (a5 + a7)  # (P + Pᵀ)/2
-        P1.append((a0, s01, s02, s01, a4, s12, s02, s12, a8))
-    n = len(tracks)
-    X1a = np.array(X1)
-    P1a, Fa, Qa = np.array(P1).reshape(n, 3, 3), np.array(F).reshape(n, 3, 3), np.array(Q).reshape(n, 3, 3)
-    for k, t in enumerate(tracks):
-        t.x = t.x_prior = X1a[k]
-        t.P = t.P_prior = P1a[k]
-        t.F, t.Q = Fa[k], Qa[k]
+    for t, x1, f, q in zip(tracks, X1, F, Q, strict=True):
+        P0, P1, P2 = t.state_lists()[1]
+        a0, a1, a2, a3, a4, a5, a6, a7, a8 = mat3_mul_transpose(mat3_mul(f, (*P0, *P1, *P2)), f)  # F P Fᵀ
+        q0, q1, q2, q3, q4, q5, q6, q7, q8 = q
+        s01 = 0.5 * ((a1 + q1) + (a3 + q3))  # + Q, then (P + Pᵀ)/2
+        s02 = 0.5 * ((a2 + q2) + (a6 + q6))
+        s12 = 0.5 * ((a5 + q5) + (a7 + q7))
+        P_new = [[a0 + q0, s01, s02], [s01, a4 + q4, s12], [s02, s12, a8 + q8]]
+        x_new = list(x1)
+        t.set_state_lists(x_new, P_new)
+        t.set_prior(x_new, P_new, f, q)
 
 
 _ADJUGATE_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
@@ -1030,8 +1099,7 @@ def _update(tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
         _batch_update(tracks, np.asarray(Z, float), np.asarray(R, float))
         return
     for t, z, r in zip(tracks, _as_lists(Z), _as_lists(R), strict=True):
-        x1, P1 = _update_one(t.x.tolist(), t.P.tolist(), z, r)
-        t.x, t.P = np.array(x1), np.array(P1)
+        t.set_state_lists(*_update_one(*t.state_lists(), z, r))
 
 
 class Predictor(Protocol):
@@ -1211,7 +1279,7 @@ class NavAidedPredictor:
         eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         X1, F, Q, valid, rates = [], [], [], [], []
         for t in tracks:
-            x = t.x.tolist()
+            x = t.state_lists()[0]
             one = self._transition_one(x, step, lo, hi, sigma, dt)
             if one is None:  # fallback: constant velocity at the last flow rates
                 if Q_fb is None:
@@ -1310,6 +1378,14 @@ class ConstantVelocityPredictor:
         if not tracks:
             return
         F, Q = self.transition(dt)
+        if len(tracks) <= _FEW_TRACKS:
+            Q_rows = Q.tolist()
+            for t in tracks:
+                x1, P1 = _constant_velocity_predict_one(*t.state_lists(), Q_rows, dt)
+                t.set_state_lists(x1, P1)
+                t.set_prior(x1, P1, F, Q)
+                t.rates = x1[2:4]
+            return
         X1 = np.array([t.x for t in tracks]) @ F.T  # x = F x
         _batch_predict(tracks, X1, F, Q)
         for k, t in enumerate(tracks):
@@ -1318,7 +1394,31 @@ class ConstantVelocityPredictor:
     def update(self, tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
         _update(tracks, Z, R)
         for t in tracks:
-            t.rates = t.x[2:4]
+            t.rates = t.state_lists()[0][2:4]
+
+
+def _constant_velocity_predict_one(x: list, P: list, Q: list, dt: float) -> tuple[list, list]:
+    """:meth:`ConstantVelocityPredictor.predict` of one track in plain floats: ``x = F x``,
+    ``P = F P Fᵀ + Q`` symmetrised (as :func:`_batch_predict`), ``F = [[I, dt I], [0, I]]`` written out.
+    ``x`` (4), ``P``, ``Q`` (4 rows of 4).
+
+    With ``P = [[A, B], [C, D]]`` in 2x2 blocks (position, rate):
+    ``F P Fᵀ = [[A + dt (B + C) + dt² D, B + dt D], [C + dt D, D]]``."""
+    d, a, d_dot, a_dot = x
+    (p00, p01, p02, p03), (p10, p11, p12, p13), (p20, p21, p22, p23), (p30, p31, p32, p33) = P
+    (q00, q01, q02, q03), (q10, q11, q12, q13), (q20, q21, q22, q23), (q30, q31, q32, q33) = Q
+    dt2 = dt * dt
+    # F P Fᵀ + Q, entry by entry (m_ij), then (P + Pᵀ)/2
+    m00 = p00 + dt * (p02 + p20) + dt2 * p22 + q00
+    m11 = p11 + dt * (p13 + p31) + dt2 * p33 + q11
+    m01 = 0.5 * ((p01 + dt * (p03 + p21) + dt2 * p23 + q01) + (p10 + dt * (p12 + p30) + dt2 * p32 + q10))
+    m02 = 0.5 * ((p02 + dt * p22 + q02) + (p20 + dt * p22 + q20))
+    m03 = 0.5 * ((p03 + dt * p23 + q03) + (p30 + dt * p32 + q30))
+    m12 = 0.5 * ((p12 + dt * p32 + q12) + (p21 + dt * p23 + q21))
+    m13 = 0.5 * ((p13 + dt * p33 + q13) + (p31 + dt * p33 + q31))
+    m22, m33, m23 = p22 + q22, p33 + q33, 0.5 * ((p23 + q23) + (p32 + q32))
+    P1 = [[m00, m01, m02, m03], [m01, m11, m12, m13], [m02, m12, m22, m23], [m03, m13, m23, m33]]
+    return [d + dt * d_dot, a + dt * a_dot, d_dot, a_dot], P1
 
 
 # --------------------------------------------------------------------------------------------
@@ -1499,8 +1599,11 @@ class Tracker:
         meas = scan.measurements
         few = len(active) * len(meas) <= _FEW_PAIRS
         if few:  # H x and H P Hᵀ (H = [I 0]) of every active track, the measurements and their R
-            z_pred = [t.x[:2].tolist() for t in active]
-            S_pred = [t.P[:2, :2].tolist() for t in active]
+            z_pred, S_pred = [], []
+            for t in active:
+                x, P = t.state_lists()
+                z_pred.append(x[:2])
+                S_pred.append([P[0][:2], P[1][:2]])
             z = [[mm.range_m, mm.azimuth_rad] for mm in meas]
             R = [mm.covariance.tolist() for mm in meas]
         else:
@@ -1574,14 +1677,14 @@ class Tracker:
         )
 
     def _snapshot(self, t: _Track, status: str, matched: dict[int, int]) -> TrackState:
-        x = t.x.tolist()
+        x = t.state_lists()[0]
         return TrackState(
             t.track_id,
             status,  # type: ignore[arg-type]
             self.predictor.model,  # type: ignore[arg-type]
             x[0],
             x[1],
-            t.P[:2, :2].copy(),
+            t.position_covariance(),
             float(t.rates[0]),
             float(t.rates[1]),
             t.hits,

@@ -229,6 +229,40 @@ def test_nav_aided_few_track_predict_equals_the_batched_one(monkeypatch, with_na
     assert all(degraded) if with_nav == "none now" else 0 < sum(degraded) < 0.7 * len(degraded)
 
 
+def test_constant_velocity_few_track_predict_equals_the_batched_one(monkeypatch):
+    rng = np.random.default_rng(23)
+    predictor = ConstantVelocityPredictor()
+    for dt in (0.05, 0.1, 0.37):
+        tracks = _tracks_for(predictor, rng, 5)
+        for t in tracks:  # a covariance that is symmetric only to rounding, as after a Joseph update
+            t.P = t.P + rng.normal(size=(4, 4)) * 1e-17
+        few, batched = _copy(tracks), _copy(tracks)
+        monkeypatch.setattr(tracking, "_FEW_TRACKS", 8)
+        predictor.predict(few, dt, Scan(0), Scan(1))
+        monkeypatch.setattr(tracking, "_FEW_TRACKS", 0)
+        predictor.predict(batched, dt, Scan(0), Scan(1))
+        _assert_same_tracks(few, batched)
+        assert few[2].x[0] == pytest.approx(tracks[2].x[0] + dt * tracks[2].x[2], abs=1e-12)  # it moved
+        assert few[2].P[0, 0] > tracks[2].P[0, 0]
+
+
+def test_track_state_in_plain_floats_reads_back_as_arrays():
+    """A track written in plain floats reads back as numpy arrays; an array read and changed in place
+    is what the plain-float path then sees (the numpy form became the authority)."""
+    t = tracking._Track(0, np.array([5.0, 0.1, 0.2]), np.eye(3))
+    t.set_state_lists([6.0, 0.2, 0.3], [[1.0, 0.5, 0.0], [0.5, 2.0, 0.0], [0.0, 0.0, 3.0]])
+    np.testing.assert_array_equal(t.position_covariance(), [[1.0, 0.5], [0.5, 2.0]])
+    assert isinstance(t.x, np.ndarray) and t.x.tolist() == [6.0, 0.2, 0.3]
+    t.x[0] = 7.0
+    t.P[1, 1] = 4.0
+    x, P = t.state_lists()
+    assert x == [7.0, 0.2, 0.3] and P[1][1] == 4.0
+    np.testing.assert_array_equal(t.position_covariance(), [[1.0, 0.5], [0.5, 4.0]])
+    assert t.x_prior is None and t.F is None
+    t.set_prior([1.0, 2.0, 3.0], [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]], tuple(range(9)), tuple(range(9)))
+    assert t.F.shape == (3, 3) and t.F[1, 2] == 5.0 and t.x_prior.tolist() == [1.0, 2.0, 3.0]
+
+
 @pytest.mark.parametrize("model", ["nav_aided", "constant_velocity"])
 def test_few_track_update_equals_the_batched_one(monkeypatch, model):
     rng = np.random.default_rng(16)
