@@ -53,7 +53,6 @@ from services.common.geometry import (
     mat3_apply,
     mat3_apply_transpose,
     mat3_mul,
-    mat3_tmul,
     ray_direction,
     ray_direction_derivatives,
     ray_frame_fast,
@@ -266,16 +265,23 @@ class FlowStep:
 
     ``down_sonar``: ``q``, the world down axis in the sonar frame (third row of ``R_ws``).
     ``depth_m``: the seafloor's depth below the sonar (m), ``h - (R_wb l)_z``; a target of height
-    ``h_t`` lies on the plane ``depth_m - h_t`` below it. ``R_ws`` (sonar → world), ``M``: row-major
-    9-tuples; ``c``: a 3-tuple. The same as arrays (built on first use, for the batched path):
+    ``h_t`` lies on the plane ``depth_m - h_t`` below it. ``M``: a row-major 9-tuple; ``c``: a 3-tuple.
+    ``attitude``: the ``(roll, pitch, yaw)`` (rad) and ``mount_rotation``: ``R_m`` (9-tuple) the map was
+    built at, from which ``R_ws`` (sonar → world, a 9-tuple) follows on first use (the plain-float path
+    needs only ``down_sonar``). The same as arrays (built on first use, for the batched path):
     ``R_ws_np``, ``M_np`` (``(3, 3)``), ``c_np`` (``(3,)``).
     """
 
     down_sonar: tuple[float, float, float]
     depth_m: float
-    R_ws: tuple[float, ...]
     M: tuple[float, ...]
     c: tuple[float, float, float]
+    attitude: tuple[float, float, float]
+    mount_rotation: tuple[float, ...]
+
+    @cached_property
+    def R_ws(self) -> tuple[float, ...]:
+        return mat3_mul(rotation_zyx_fast(*self.attitude), self.mount_rotation)
 
     @cached_property
     def R_ws_np(self) -> np.ndarray:
@@ -290,8 +296,9 @@ class FlowStep:
         return np.array(self.c)
 
 
-def _mount_tuples(mount: SonarMount) -> tuple[tuple[float, ...], tuple[float, float, float]]:
-    """The mount's rotation ``R_m`` (row-major 9-tuple) and lever arm ``l`` (3-tuple), once per mount."""
+def _mount_tuples(mount: SonarMount) -> tuple[tuple[float, ...], tuple[float, float, float], tuple]:
+    """The mount's rotation ``R_m`` (row-major 9-tuple), lever arm ``l`` and ``R_mᵀ l`` (the lever arm in
+    the sonar frame; 3-tuples), once per mount."""
     try:
         return _mount_tuples_cached(mount)
     except TypeError:  # a mount built with an unhashable lever arm (a list)
@@ -299,8 +306,9 @@ def _mount_tuples(mount: SonarMount) -> tuple[tuple[float, ...], tuple[float, fl
 
 
 @lru_cache(maxsize=64)
-def _mount_tuples_cached(mount: SonarMount) -> tuple[tuple[float, ...], tuple[float, float, float]]:
-    return tuple(mount.rotation.ravel().tolist()), tuple(mount.lever_arm.tolist())
+def _mount_tuples_cached(mount: SonarMount) -> tuple[tuple[float, ...], tuple[float, float, float], tuple]:
+    R_m, lever = tuple(mount.rotation.ravel().tolist()), tuple(mount.lever_arm.tolist())
+    return R_m, lever, mat3_apply_transpose(R_m, lever)
 
 
 def _identity_plus(a: float, A: tuple, b: float, B: tuple, scale: float = 1.0) -> tuple[float, ...]:
@@ -328,29 +336,40 @@ def flow_step(
         raise FlowInputError(f"flow step: dt must be finite and n_steps >= 1, got dt={dt}, n_steps={n_steps}")
     n_steps = int(n_steps)
     tau = float(dt) / n_steps
-    wx, wy, wz = nav.omega_body.tolist() if omega_body is None else omega_body
-    vx, vy, vz = nav.velocity_body.tolist() if velocity_body is None else velocity_body
+    R_m, lever, lever_s = _mount_tuples(mount)
+    # the map in the sonar frame (s = R_mᵀ (m - l)): ω and v rotate into it, A = -[R_mᵀ ω]ₓ = R_mᵀ(-[ω]ₓ)R_m
+    wx, wy, wz = mat3_apply_transpose(R_m, nav.omega_body.tolist() if omega_body is None else omega_body)
+    vx, vy, vz = mat3_apply_transpose(
+        R_m, nav.velocity_body.tolist() if velocity_body is None else velocity_body
+    )
     # B = τA = -τ[ω]ₓ (paper eq. 7); [ω]ₓ³ = -|ω|²[ω]ₓ gives B³ = -θ²B and B⁴ = -θ²B², θ = τ|ω|
     B1 = (0.0, tau * wz, -tau * wy, -tau * wz, 0.0, tau * wx, tau * wy, -tau * wx, 0.0)
-    B2 = mat3_mul(B1, B1)
-    theta2 = tau * tau * (wx * wx + wy * wy + wz * wz)
+    t2 = tau * tau
+    theta2 = t2 * (wx * wx + wy * wy + wz * wz)
+    B2 = (
+        t2 * wx * wx - theta2, t2 * wx * wy, t2 * wx * wz,
+        t2 * wy * wx, t2 * wy * wy - theta2, t2 * wy * wz,
+        t2 * wz * wx, t2 * wz * wy, t2 * wz * wz - theta2,
+    )  # B² = τ²[ω]ₓ² = τ²(ω ωᵀ - |ω|² I)  # fmt: skip
     a1, a2 = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0  # Φ₁ = I + B + B²/2 + B³/6 + B⁴/24 = I + a₁B + a₂B²
     b1, b2 = 0.5 - theta2 / 24.0, 1.0 / 6.0  # g₁ = τ (I + B/2 + B²/6 + B³/24) b = τ (I + b₁B + b₂B²) b
     Phi1 = _identity_plus(a1, B1, a2, B2)
     G1 = _identity_plus(b1, B1, b2, B2, tau)
     g1 = mat3_apply(G1, (-vx, -vy, -vz))  # b = -v
-    Phi, g = Phi1, g1
-    for _ in range(n_steps - 1):  # m ← Φ₁ m + g₁ composed: Φ ← Φ₁ Φ, g ← Φ₁ g + g₁
-        Phi = mat3_mul(Phi1, Phi)
+    M, g = Phi1, g1
+    for _ in range(n_steps - 1):  # s ← Φ₁ s + g₁ composed: Φ ← Φ₁ Φ, g ← Φ₁ g + g₁
+        M = mat3_mul(Phi1, M)
         g = tuple(x + y for x, y in zip(mat3_apply(Phi1, g), g1, strict=True))
-    R_m, lever = _mount_tuples(mount)
-    R_wb = rotation_zyx_fast(nav.roll, nav.pitch, nav.yaw)
-    R_ws = mat3_mul(R_wb, R_m)
-    M = mat3_tmul(R_m, mat3_mul(Phi, R_m))
-    pl = mat3_apply(Phi, lever)
-    c = mat3_apply_transpose(R_m, (pl[0] + g[0] - lever[0], pl[1] + g[1] - lever[1], pl[2] + g[2] - lever[2]))
-    lever_down = R_wb[6] * lever[0] + R_wb[7] * lever[1] + R_wb[8] * lever[2]  # (R_wb l)_z
-    return FlowStep((R_ws[6], R_ws[7], R_ws[8]), float(nav.altitude_m) - lever_down, R_ws, M, c)
+    # s' = M s + c with c = R_mᵀ (Φ l + g_body - l) = M l_s - l_s + g (M = R_mᵀ Φ R_m, l_s = R_mᵀ l)
+    ml = mat3_apply(M, lever_s)
+    c = (ml[0] - lever_s[0] + g[0], ml[1] - lever_s[1] + g[1], ml[2] - lever_s[2] + g[2])
+    # the world's down axis in the body frame is R_wb's third row (-sin θ, cos θ sin φ, cos θ cos φ)
+    cp = math.cos(nav.pitch)
+    down = (-math.sin(nav.pitch), cp * math.sin(nav.roll), cp * math.cos(nav.roll))
+    down_sonar = mat3_apply_transpose(R_m, down)  # third row of R_ws = R_wb R_m
+    lever_down = down[0] * lever[0] + down[1] * lever[1] + down[2] * lever[2]  # (R_wb l)_z
+    attitude = (float(nav.roll), float(nav.pitch), float(nav.yaw))
+    return FlowStep(down_sonar, float(nav.altitude_m) - lever_down, M, c, attitude, R_m)
 
 
 def predict_polar(

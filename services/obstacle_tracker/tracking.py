@@ -733,14 +733,7 @@ class GlobalNearestNeighbour:
                 ok = np.isfinite(d2) & (d2 <= self.gate_chi2)
             pairs = self._by_clusters(d2, ok)
         pairs.sort()
-        taken_t = {i for i, _ in pairs}
-        taken_m = {j for _, j in pairs}
-        return Association(
-            tuple(pairs),
-            d2,
-            tuple(i for i in range(n) if i not in taken_t),
-            tuple(j for j in range(m) if j not in taken_m),
-        )
+        return Association(tuple(pairs), d2, _left_over(n, pairs, 0), _left_over(m, pairs, 1))
 
     def _by_clusters(self, d2, ok) -> list[tuple[int, int]]:
         """Each cluster solved on its own: a lone pair directly, a small cluster in plain floats
@@ -810,6 +803,14 @@ def _distinct_row_minima(d2: np.ndarray, ok: np.ndarray) -> list[tuple[int, int]
     if len(set(cols)) != len(cols):
         return None
     return list(zip(rows, cols, strict=True))
+
+
+def _left_over(n: int, pairs: list[tuple[int, int]], side: int) -> tuple[int, ...]:
+    """The indices ``0..n-1`` that no pair holds on its ``side`` (0: tracks, 1: measurements), in order."""
+    if len(pairs) == n:  # every index is taken (each appears in at most one pair)
+        return ()
+    taken = {p[side] for p in pairs}
+    return tuple([i for i in range(n) if i not in taken])
 
 
 def _as_lists(a) -> list:
