@@ -1,8 +1,9 @@
 """Optional compiled twin (numba) of steps 3-8 of :func:`highlight.extract_scanline`, one beam at a time.
 
-Imported by ``highlight`` only when numba is installed (it is not a declared dependency) and not switched
-off (``FLSIGHT_MAPPER_KERNEL=numpy``); the vectorised numpy core stays the tested fallback and the
-definition of the result. This loop gives **the same bits** as that core, so every operation is the
+Imported by ``highlight`` only when switched on (``highlight.use_compiled_kernel(True)``, the mapper's
+``compiled_kernel`` setting or ``FLSIGHT_MAPPER_KERNEL=numba``) and numba is installed (the ``fast``
+extra); the vectorised numpy core stays the default, the tested fallback and the definition of the
+result. This loop gives **the same bits** as that core, so every operation is the
 core's, in its order and its dtype:
 
 - row numbers, counts and ranges in float64 (image values widened by ``np.float64``: numba's ``float()``
