@@ -997,7 +997,10 @@ class _Track:
 # The constant-velocity prediction uses the same bound (timeit: batched ~25 us a ping + ~3 us a track,
 # plain floats by _constant_velocity_predict_one ~2 + ~3.3 us a track: they cross near 80).
 _FEW_TRACKS = 20
-_FEW_UPDATES = 4  # the same for the Kalman update alone (:func:`_update`)
+# The Kalman update alone (:func:`_update`) uses the same bound, so that up to _FEW_TRACKS a track's
+# state stays plain floats from ping to ping (a lower bound converted it twice a ping between the two):
+# bench_tracking, side by side, 4 -> 20 took 5 tracks 82 -> 62 us and 10 tracks 76 -> 69 us a track update.
+_FEW_UPDATES = _FEW_TRACKS
 
 
 def _batch_predict(tracks: list[_Track], X1: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
@@ -1092,15 +1095,51 @@ def _update_one(x: list, P: list, z, R) -> tuple[list, list]:
     return x1, P_new
 
 
+def _update_one_3(x: list, P: list, z, R) -> tuple[list, list]:
+    """:func:`_update_one` of a 3-state track (the nav-aided ``[d, δ, h]``) with its loops written out:
+    the same operations in the same order, so the same bits, for a third less time (no index loops)."""
+    (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P
+    (r00, r01), (r10, r11) = R
+    y0, y1 = z[0] - x[0], z[1] - x[1]  # y = z - Hx
+    s00, s01 = p00 + r00, p01 + r01  # S = HPHᵀ + R
+    s10, s11 = p10 + r10, p11 + r11
+    det = s00 * s11 - s01 * s10
+    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det  # S⁻¹
+    k00, k01 = p00 * i00 + p01 * i10, p00 * i01 + p01 * i11  # K = PHᵀS⁻¹, row by row
+    k10, k11 = p10 * i00 + p11 * i10, p10 * i01 + p11 * i11
+    k20, k21 = p20 * i00 + p21 * i10, p20 * i01 + p21 * i11
+    x1 = [x[0] + k00 * y0 + k01 * y1, x[1] + k10 * y0 + k11 * y1, x[2] + k20 * y0 + k21 * y1]  # x + Ky
+    P_new = []
+    for (pi0, pi1, pi2), ka, kb in (
+        ((p00, p01, p02), k00, k01),
+        ((p10, p11, p12), k10, k11),
+        (P[2], k20, k21),
+    ):
+        a0 = pi0 - ka * p00 - kb * p10  # row i of A = (I - KH) P
+        a1 = pi1 - ka * p01 - kb * p11
+        a2 = pi2 - ka * p02 - kb * p12
+        kr0, kr1 = ka * r00 + kb * r10, ka * r01 + kb * r11  # row i of K R
+        P_new.append(
+            [
+                a0 - a0 * k00 - a1 * k01 + kr0 * k00 + kr1 * k01,  # A (I - KH)ᵀ + K R Kᵀ
+                a1 - a0 * k10 - a1 * k11 + kr0 * k10 + kr1 * k11,
+                a2 - a0 * k20 - a1 * k21 + kr0 * k20 + kr1 * k21,
+            ]
+        )
+    return x1, P_new
+
+
 def _update(tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
-    """The Kalman update of :func:`_batch_update`, one track at a time (:func:`_update_one`) for up to
-    ``_FEW_UPDATES`` tracks: the batched form costs ~75-90 us at any small count (its numpy calls), the
-    plain-float one ~15 us a track with its conversions (2-core VM, timeit), so they cross near 5."""
+    """The Kalman update of :func:`_batch_update`, one track at a time (:func:`_update_one`,
+    :func:`_update_one_3` for 3 states) for up to ``_FEW_UPDATES`` tracks: the batched form costs
+    ~75-90 us at any small count (its numpy calls), the plain-float one ~6 us (3 states) to ~10 us
+    (4 states) a track on plain-float state (2-core VM, timeit)."""
     if len(tracks) > _FEW_UPDATES:
         _batch_update(tracks, np.asarray(Z, float), np.asarray(R, float))
         return
     for t, z, r in zip(tracks, _as_lists(Z), _as_lists(R), strict=True):
-        t.set_state_lists(*_update_one(*t.state_lists(), z, r))
+        x, P = t.state_lists()
+        t.set_state_lists(*(_update_one_3 if len(x) == 3 else _update_one)(x, P, z, r))
 
 
 class Predictor(Protocol):
@@ -1579,9 +1618,9 @@ class Tracker:
     def step(self, scan: Scan) -> TrackerStep:
         """Predict every track to ``scan.stamp_ns``, associate, update, manage, alert.
 
-        With a few tracks and detections (up to ``_FEW_PAIRS`` pairs) the predicted measurements, the
-        gate, the errors and the update's inputs stay plain floats (nested lists), above that numpy
-        arrays: the same equations, numpy's per-call cost being most of a few tracks' arithmetic."""
+        With a few tracks and detections (up to ``_FEW_TRACKS`` of each) the predicted measurements, the
+        errors and the update's inputs stay plain floats (nested lists), above that numpy arrays: the
+        same equations, numpy's per-call cost being most of a few tracks' arithmetic."""
         prev = self._previous
         if prev is not None:
             dt = (int(scan.stamp_ns) - int(prev.stamp_ns)) * 1e-9
@@ -1598,7 +1637,9 @@ class Tracker:
             _mark_left_view(tracks, fov)
         active = [t for t in tracks if not t.left_view]
         meas = scan.measurements
-        few = len(active) * len(meas) <= _FEW_PAIRS
+        # up to _FEW_TRACKS tracks (and as many detections) their state is plain floats already: the
+        # association converts what it needs (above _FEW_PAIRS pairs), the update keeps plain floats
+        few = len(active) <= _FEW_TRACKS and len(meas) <= _FEW_TRACKS
         if few:  # H x and H P Hᵀ (H = [I 0]) of every active track, the measurements and their R
             z_pred, S_pred = [], []
             for t in active:

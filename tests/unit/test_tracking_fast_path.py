@@ -281,6 +281,20 @@ def test_few_track_update_equals_the_batched_one(monkeypatch, model):
         assert not np.allclose(few[1].x, tracks[1].x)  # the update moved the state
 
 
+def test_three_state_update_is_the_general_one_bit_for_bit():
+    """:func:`tracking._update_one_3` (loops written out) against :func:`tracking._update_one`."""
+    rng = np.random.default_rng(21)
+    for _ in range(200):
+        A = rng.normal(size=(3, 3))
+        P = (A @ A.T + 0.1 * np.eye(3)).tolist()
+        x = [rng.uniform(2, 30), rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)]
+        z = [x[0] + rng.normal() * 0.1, x[1] + rng.normal() * 0.01]
+        r = rng.uniform(1e-5, 1e-2)
+        R = [[r, 0.3 * r], [0.3 * r, 2 * r]]
+        assert tracking._update_one_3(x, P, z, R) == tracking._update_one(x, P, z, R)
+        assert tracking._update_one_3(x, P, z, R)[0] != x  # the update moved the state
+
+
 def _crowded_scene(rng, n: int, m: int, range_spread_m: float, azimuth_half_rad: float, r_corr=2e-6):
     """``n`` predicted tracks and ``m`` detections packed in a small patch (8 m ahead): ``(ẑ, S, z, R)``."""
     lo, hi = [8.0, -azimuth_half_rad], [8.0 + range_spread_m, azimuth_half_rad]
@@ -362,14 +376,16 @@ def _cluttered_scans(rng, n_targets=6, n_pings=40):
 
 
 @pytest.mark.parametrize("model", ["nav_aided", "constant_velocity"])
-def test_whole_step_with_plain_floats_equals_the_numpy_step(monkeypatch, model):
+@pytest.mark.parametrize("plain_pairs", [10**6, 0])
+def test_whole_step_with_plain_floats_equals_the_numpy_step(monkeypatch, model, plain_pairs):
     """Every fast path on (few tracks, pairs and updates in plain floats) against every one off, through
-    whole tracker runs: the same tracks, statuses, associations and errors, values to rounding."""
+    whole tracker runs: the same tracks, statuses, associations and errors, values to rounding. With
+    ``plain_pairs`` 0 the plain-float tracks feed the numpy association (nested lists converted there)."""
     rng = np.random.default_rng(20)
     scans, mount = _cluttered_scans(rng)
 
     def run(fast: bool):
-        for name, fast_value in (("_FEW_TRACKS", 1000), ("_FEW_PAIRS", 10**6), ("_FEW_UPDATES", 1000)):
+        for name, fast_value in (("_FEW_TRACKS", 1000), ("_FEW_PAIRS", plain_pairs), ("_FEW_UPDATES", 1000)):
             monkeypatch.setattr(tracking, name, fast_value if fast else 0)
         predictor = NavAidedPredictor(mount) if model == "nav_aided" else ConstantVelocityPredictor()
         tracker = tracking.Tracker(predictor)
