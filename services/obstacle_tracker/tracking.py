@@ -92,7 +92,7 @@ from schemas.errors import FlsightError
 from services.common.geometry import (
     SonarMount,
     effective_region,
-    mat3_apply,
+    mat3_apply_transpose,
     mat3_mul,
     mat3_mul_transpose,
     so3_exp,
@@ -310,9 +310,9 @@ class Alert:
     severity: Literal["caution", "warning"]
 
 
-@dataclass(frozen=True)
-class TrackerStep:
-    """What one :meth:`Tracker.step` produced.
+class TrackerStep(NamedTuple):
+    """What one :meth:`Tracker.step` produced (a NamedTuple, built once a ping: cheaper than a frozen
+    dataclass).
 
     ``tracks``: every live track plus those lost at this ping (status ``lost``), by id. ``alerts``:
     from the alerter (empty without one or without valid navigation). ``prediction_errors``: this
@@ -671,10 +671,10 @@ def _solve_assignment_few(cost: list[list[float]]) -> list[tuple[int, int]]:
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class Association:
+class Association(NamedTuple):
     """Result of one association: ``pairs`` ``(track_index, measurement_index)``; ``d2``: the
-    ``(n_tracks, n_measurements)`` squared Mahalanobis distances; unassigned indices on both sides."""
+    ``(n_tracks, n_measurements)`` squared Mahalanobis distances; unassigned indices on both sides (a
+    NamedTuple, built once a ping: cheaper than a frozen dataclass)."""
 
     pairs: tuple[tuple[int, int], ...]
     d2: np.ndarray
@@ -1172,6 +1172,7 @@ class NavAidedPredictor:
         self.config = config or NavAidedConfig()
         self._R_m = tuple(mount.rotation.ravel().tolist())
         self._lever = tuple(mount.lever_arm.tolist())
+        self._lever_s = mat3_apply_transpose(self._R_m, self._lever)  # R_mᵀ l: the lever arm, sonar frame
 
     def new_state(self, measurement: Measurement) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.config
@@ -1277,15 +1278,19 @@ class NavAidedPredictor:
         j00, j01, j10, j11 = p.jacobian
         c0 = (p.range_m - p_low.range_m) / _HEIGHT_STEP_M  # F's height column, backward difference
         c1 = (p.azimuth_rad - p_low.azimuth_rad) / _HEIGHT_STEP_M
-        # process noise (module docstring), as process_noise
+        # process noise (module docstring), as process_noise, in the sonar frame: the rows of
+        # J = ∂(d, δ)/∂m are R_m jr, R_m ja (jr, ja: the rows of ∂(d, δ)/∂s') and m' = l + R_m s' = R_m w
+        # with w = l_s + s' (l_s = R_mᵀ l), so the dot products of Q_v and Q_ω, invariant under R_m, are
+        # those of jr, ja and of jr × w, ja × w (the rows of J [m]ₓ rotated back): no rotation per track
         cfg = self.config
-        R_m, lever = self._R_m, self._lever
-        mx, my, mz = mat3_apply(R_m, p.position_sonar)
-        mx, my, mz = mx + lever[0], my + lever[1], mz + lever[2]  # m' = l + R_m s'
-        jr = mat3_apply(R_m, p.jacobian_sonar[0])  # rows of ∂(d, δ)/∂m = ∂(d, δ)/∂s · R_mᵀ
-        ja = mat3_apply(R_m, p.jacobian_sonar[1])
-        kr = (jr[1] * mz - jr[2] * my, jr[2] * mx - jr[0] * mz, jr[0] * my - jr[1] * mx)  # J [m]ₓ rows
-        ka = (ja[1] * mz - ja[2] * my, ja[2] * mx - ja[0] * mz, ja[0] * my - ja[1] * mx)
+        jr, ja = p.jacobian_sonar
+        s1, lever_s = p.position_sonar, self._lever_s
+        wx, wy, wz = s1[0] + lever_s[0], s1[1] + lever_s[1], s1[2] + lever_s[2]
+        kr = (jr[1] * wz - jr[2] * wy, jr[2] * wx - jr[0] * wz, jr[0] * wy - jr[1] * wx)
+        ka = (ja[1] * wz - ja[2] * wy, ja[2] * wx - ja[0] * wz, ja[0] * wy - ja[1] * wx)
+        R_m, lever = self._R_m, self._lever  # m'_x, m'_y of m' = l + R_m s' (horizontal distance)
+        mx = lever[0] + R_m[0] * s1[0] + R_m[1] * s1[1] + R_m[2] * s1[2]
+        my = lever[1] + R_m[3] * s1[0] + R_m[4] * s1[1] + R_m[5] * s1[2]
         dt2 = dt * dt
         qv = sigma.velocity_sigma_mps**2 * dt2
         qw = sigma.omega_sigma_radps**2 * dt2
