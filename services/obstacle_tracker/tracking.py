@@ -93,8 +93,6 @@ from services.common.geometry import (
     SonarMount,
     effective_region,
     mat3_apply_transpose,
-    mat3_mul,
-    mat3_mul_transpose,
     so3_exp,
 )
 
@@ -1018,20 +1016,35 @@ def _batch_predict(tracks: list[_Track], X1: np.ndarray, F: np.ndarray, Q: np.nd
         t.set_prior(X1[k], P1[k], F if F_shared else F[k], Q if Q_shared else Q[k])
 
 
-def _predict_few(tracks: list[_Track], X1: list, F: list, Q: list) -> None:
-    """:func:`_batch_predict` for a few tracks of 3 states in plain floats: ``X1`` the predicted states,
-    ``F`` and ``Q`` row-major 9-tuples, one per track; ``P = F P Fᵀ + Q``, symmetrised, as there."""
-    for t, x1, f, q in zip(tracks, X1, F, Q, strict=True):
-        P0, P1, P2 = t.state_lists()[1]
-        a0, a1, a2, a3, a4, a5, a6, a7, a8 = mat3_mul_transpose(mat3_mul(f, (*P0, *P1, *P2)), f)  # F P Fᵀ
-        q0, q1, q2, q3, q4, q5, q6, q7, q8 = q
-        s01 = 0.5 * ((a1 + q1) + (a3 + q3))  # + Q, then (P + Pᵀ)/2
-        s02 = 0.5 * ((a2 + q2) + (a6 + q6))
-        s12 = 0.5 * ((a5 + q5) + (a7 + q7))
-        P_new = [[a0 + q0, s01, s02], [s01, a4 + q4, s12], [s02, s12, a8 + q8]]
-        x_new = list(x1)
-        t.set_state_lists(x_new, P_new)
-        t.set_prior(x_new, P_new, f, q)
+def _predict_one_3(t: _Track, x1, f, q) -> None:
+    """:func:`_batch_predict` of one 3-state nav-aided track in plain floats: ``x1`` the predicted state,
+    ``f`` and ``q`` row-major 9-tuples; ``P = F P Fᵀ + Q``, symmetrised, as there. ``F``'s last row is
+    ``[0, 0, 1]`` (the height is constant: the flow's and the fallback's ``F`` alike), written out:
+    with ``G = F P``, ``G``'s last row is ``P``'s and ``F P Fᵀ = [G fᵢ, G fⱼ, G e₂]``."""
+    (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = t.state_lists()[1]
+    f0, f1, f2, f3, f4, f5 = f[:6]
+    g00, g01, g02 = (
+        f0 * p00 + f1 * p10 + f2 * p20,
+        f0 * p01 + f1 * p11 + f2 * p21,
+        f0 * p02 + f1 * p12 + f2 * p22,
+    )
+    g10, g11, g12 = (
+        f3 * p00 + f4 * p10 + f5 * p20,
+        f3 * p01 + f4 * p11 + f5 * p21,
+        f3 * p02 + f4 * p12 + f5 * p22,
+    )
+    q0, q1, q2, q3, q4, q5, q6, q7, q8 = q
+    s01 = 0.5 * ((g00 * f3 + g01 * f4 + g02 * f5 + q1) + (g10 * f0 + g11 * f1 + g12 * f2 + q3))  # + Q, sym.
+    s02 = 0.5 * ((g02 + q2) + (p20 * f0 + p21 * f1 + p22 * f2 + q6))
+    s12 = 0.5 * ((g12 + q5) + (p20 * f3 + p21 * f4 + p22 * f5 + q7))
+    P_new = [
+        [g00 * f0 + g01 * f1 + g02 * f2 + q0, s01, s02],
+        [s01, g10 * f3 + g11 * f4 + g12 * f5 + q4, s12],
+        [s02, s12, p22 + q8],
+    ]
+    x_new = list(x1)
+    t.set_state_lists(x_new, P_new)
+    t.set_prior(x_new, P_new, f, q)
 
 
 _ADJUGATE_SIGN = np.array([[1.0, -1.0], [-1.0, 1.0]])
@@ -1316,13 +1329,12 @@ class NavAidedPredictor:
         Q = (q00, q01, 0.0, q01, q11, 0.0, 0.0, 0.0, cfg.height_noise_m2ps * dt)
         return (p.range_m, p.azimuth_rad, h), F, Q
 
-    def _transition_few(self, tracks: list[_Track], step: FlowStep, altitude_m, sigma, dt):
-        """``(X1, F, Q, valid, rates)`` of a few tracks, one at a time (:meth:`_transition_one`), as lists
-        (of 3-tuples, row-major 9-tuples, bools and rate pairs)."""
+    def _predict_few(self, tracks: list[_Track], step: FlowStep, altitude_m, sigma, dt) -> None:
+        """:meth:`predict` of a few tracks with navigation, one at a time in plain floats: the flow
+        (:meth:`_transition_one`) or, where it has no solution, the fallback, then :func:`_predict_one_3`."""
         lo, hi = self._height_limits(step, altitude_m)
         Q_fb = None
         eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-        X1, F, Q, valid, rates = [], [], [], [], []
         for t in tracks:
             x = t.state_lists()[0]
             one = self._transition_one(x, step, lo, hi, sigma, dt)
@@ -1330,18 +1342,13 @@ class NavAidedPredictor:
                 if Q_fb is None:
                     Q_fb = tuple(self._fallback_noise(dt).ravel().tolist())
                 r0, r1 = float(t.rates[0]), float(t.rates[1])
-                X1.append((x[0] + r0 * dt, x[1] + r1 * dt, x[2]))
-                F.append(eye)
-                Q.append(Q_fb)
-                rates.append((r0, r1))
+                _predict_one_3(t, (x[0] + r0 * dt, x[1] + r1 * dt, x[2]), eye, Q_fb)
+                t.rates = (r0, r1)
             else:
                 x1, f, q = one
-                X1.append(x1)
-                F.append(f)
-                Q.append(q)
-                rates.append(((x1[0] - x[0]) / dt, (x1[1] - x[1]) / dt))
-            valid.append(one is not None)
-        return X1, F, Q, valid, rates
+                _predict_one_3(t, x1, f, q)
+                t.rates = ((x1[0] - x[0]) / dt, (x1[1] - x[1]) / dt)
+            t.nav_degraded = one is None
 
     def predict(self, tracks: list[_Track], dt: float, previous: Scan, scan: Scan) -> None:
         """Predict every track to this scan's time: the flow where navigation is valid, else fallback."""
@@ -1349,25 +1356,24 @@ class NavAidedPredictor:
             return
         flow = self.flow_step(previous, scan, dt)
         if flow is not None and len(tracks) <= _FEW_TRACKS:
-            X1, F, Q, valid, rates = self._transition_few(tracks, flow[0], flow[1], scan.nav_sigma, dt)
-            _predict_few(tracks, X1, F, Q)
+            self._predict_few(tracks, flow[0], flow[1], scan.nav_sigma, dt)
+            return
+        X = np.array([t.x for t in tracks])
+        old_rates = np.array([t.rates for t in tracks])
+        X_fb = X.copy()
+        X_fb[:, :2] += old_rates * dt  # fallback: constant velocity at the last flow rates
+        if flow is None:
+            X1, F, Q = X_fb, np.eye(3), self._fallback_noise(dt)
+            valid_np = np.zeros(len(tracks), bool)
         else:
-            X = np.array([t.x for t in tracks])
-            old_rates = np.array([t.rates for t in tracks])
-            X_fb = X.copy()
-            X_fb[:, :2] += old_rates * dt  # fallback: constant velocity at the last flow rates
-            if flow is None:
-                X1, F, Q = X_fb, np.eye(3), self._fallback_noise(dt)
-                valid_np = np.zeros(len(tracks), bool)
-            else:
-                X1, F, valid_np, pred = self.transition(X, *flow)
-                Q = self.process_noise(F, pred, scan.nav_sigma, dt)
-                bad = ~valid_np
-                if np.any(bad):
-                    X1[bad], F[bad], Q[bad] = X_fb[bad], np.eye(3), self._fallback_noise(dt)
-            rates = np.where(valid_np[:, None], (X1[:, :2] - X[:, :2]) / dt, old_rates)
-            valid = valid_np.tolist()
-            _batch_predict(tracks, X1, F, Q)
+            X1, F, valid_np, pred = self.transition(X, *flow)
+            Q = self.process_noise(F, pred, scan.nav_sigma, dt)
+            bad = ~valid_np
+            if np.any(bad):
+                X1[bad], F[bad], Q[bad] = X_fb[bad], np.eye(3), self._fallback_noise(dt)
+        rates = np.where(valid_np[:, None], (X1[:, :2] - X[:, :2]) / dt, old_rates)
+        valid = valid_np.tolist()
+        _batch_predict(tracks, X1, F, Q)
         for k, t in enumerate(tracks):
             t.rates = rates[k]
             t.nav_degraded = not valid[k]
