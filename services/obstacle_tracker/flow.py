@@ -426,7 +426,9 @@ class PolarPredictionOne(NamedTuple):
 
     ``range_m``, ``azimuth_rad``, ``elevation_rad``: at ``t + dt``; ``position_sonar``: ``s'`` (m);
     ``jacobian``: ``∂(d', δ')/∂(d, δ)`` row-major ``(j00, j01, j10, j11)``; ``jacobian_sonar``:
-    ``∂(d', δ')/∂s'`` as two rows. The last two are ``None`` when not asked for.
+    ``∂(d', δ')/∂s'`` as two rows. The last two are ``None`` when not asked for. ``low``: the
+    ``(range_m, azimuth_rad)`` at ``t + dt`` of the same sample placed on the plane of ``low_height_m``
+    (``None`` when not asked for).
     """
 
     range_m: float
@@ -435,13 +437,23 @@ class PolarPredictionOne(NamedTuple):
     position_sonar: tuple[float, float, float]
     jacobian: tuple[float, float, float, float] | None
     jacobian_sonar: tuple[tuple[float, float, float], tuple[float, float, float]] | None
+    low: tuple[float, float] | None = None
 
 
 def predict_polar_one(
-    range_m: float, azimuth_rad: float, step: FlowStep, target_height_m: float = 0.0, jacobian: bool = True
+    range_m: float,
+    azimuth_rad: float,
+    step: FlowStep,
+    target_height_m: float = 0.0,
+    jacobian: bool = True,
+    low_height_m: float | None = None,
 ) -> PolarPredictionOne | None:
     """:func:`predict_polar_step` for one target in plain floats (the same equations), ``None`` where it is
-    not valid. For code that predicts a few targets per ping, where numpy's per-call cost dominates."""
+    not valid. For code that predicts a few targets per ping, where numpy's per-call cost dominates.
+
+    ``low_height_m``: also predict the same sample placed at that height (``low``: range and azimuth
+    only, the same bits as a second call's; ``None`` where either is not valid), for the tracker's
+    height column ``∂(d', δ')/∂h`` by a difference, without a second call's overhead."""
     d, a = range_m, azimuth_rad
     q = step.down_sonar
     e = elevation_on_plane_fast(d, a, q, step.depth_m - target_height_m)
@@ -454,8 +466,19 @@ def predict_polar_one(
     if s1[0] == 0.0 and s1[1] == 0.0:  # on the sonar's axis: no azimuth
         return None
     d1, a1, e1 = sonar_xyz_to_polar_fast(s1)
+    low = None
+    if low_height_m is not None:  # as above at the other height (range and azimuth only)
+        e_low = elevation_on_plane_fast(d, a, q, step.depth_m - low_height_m)
+        if e_low != e_low:
+            return None
+        ce, se = math.cos(e_low), math.sin(e_low)
+        lx, ly, lz = mat3_apply(step.M, (d * (ce * math.cos(a)), d * (ce * math.sin(a)), d * se))
+        lx, ly, lz = lx + c[0], ly + c[1], lz + c[2]
+        if lx == 0.0 and ly == 0.0:
+            return None
+        low = (math.sqrt(lx * lx + ly * ly + lz * lz), math.atan2(ly, lx))  # sonar_xyz_to_polar_fast's
     if not jacobian:
-        return PolarPredictionOne(d1, a1, e1, s1, None, None)
+        return PolarPredictionOne(d1, a1, e1, s1, None, None, low)
     q_u = q[0] * u[0] + q[1] * u[1] + q[2] * u[2]
     q_ue = q[0] * u_e[0] + q[1] * u_e[1] + q[2] * u_e[2]
     q_ua = q[0] * u_a[0] + q[1] * u_a[1]  # u_a has no z component
@@ -476,7 +499,7 @@ def predict_polar_one(
         p1[0] * ds_dd[0] + p1[1] * ds_dd[1],
         p1[0] * ds_da[0] + p1[1] * ds_da[1],
     )  # P(s') · M · ∂s/∂(d, δ); P's azimuth row has no z component
-    return PolarPredictionOne(d1, a1, e1, s1, jac, (p0, p1))
+    return PolarPredictionOne(d1, a1, e1, s1, jac, (p0, p1), low)
 
 
 def flow_height_sensitivity(

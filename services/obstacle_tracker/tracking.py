@@ -1282,15 +1282,12 @@ class NavAidedPredictor:
         ``(x1, F, Q)`` as row-major tuples, or ``None`` where the flow has no solution (fallback)."""
         d, a, h = x
         hc = min(max(h, lo), hi)
-        p = predict_polar_one(d, a, step, hc)
+        p = predict_polar_one(d, a, step, hc, low_height_m=hc - _HEIGHT_STEP_M)
         if p is None:
             return None
-        p_low = predict_polar_one(d, a, step, hc - _HEIGHT_STEP_M, jacobian=False)
-        if p_low is None:
-            return None
         j00, j01, j10, j11 = p.jacobian
-        c0 = (p.range_m - p_low.range_m) / _HEIGHT_STEP_M  # F's height column, backward difference
-        c1 = (p.azimuth_rad - p_low.azimuth_rad) / _HEIGHT_STEP_M
+        c0 = (p.range_m - p.low[0]) / _HEIGHT_STEP_M  # F's height column, backward difference
+        c1 = (p.azimuth_rad - p.low[1]) / _HEIGHT_STEP_M
         # process noise (module docstring), as process_noise, in the sonar frame: the rows of
         # J = ∂(d, δ)/∂m are R_m jr, R_m ja (jr, ja: the rows of ∂(d, δ)/∂s') and m' = l + R_m s' = R_m w
         # with w = l_s + s' (l_s = R_mᵀ l), so the dot products of Q_v and Q_ω, invariant under R_m, are

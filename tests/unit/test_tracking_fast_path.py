@@ -123,7 +123,7 @@ def test_flow_step_is_the_rk4_map_in_the_sonar_frame(n_steps):
 
 def test_predict_polar_one_equals_the_vectorised_prediction():
     rng = np.random.default_rng(13)
-    n_valid = n_invalid = 0
+    n_valid = n_invalid = n_pair_invalid = 0
     for _ in range(40):
         nav, mount = _random_nav(rng), _random_mount(rng)
         step = flow_step(nav, mount, rng.uniform(0.05, 0.3), int(rng.integers(1, 3)))
@@ -133,6 +133,15 @@ def test_predict_polar_one_equals_the_vectorised_prediction():
         batch = predict_polar_step(d, a, step, h)
         for k in range(8):
             one = predict_polar_one(float(d[k]), float(a[k]), step, float(h[k]))
+            # the second height evaluated inside the call: the same bits as a call of its own
+            h_low = float(h[k]) - 0.3 * (k % 3)  # also equal heights, and a plane that may not be met
+            pair = predict_polar_one(float(d[k]), float(a[k]), step, float(h[k]), low_height_m=h_low)
+            alone = predict_polar_one(float(d[k]), float(a[k]), step, h_low, jacobian=False)
+            if one is None or alone is None:
+                assert pair is None
+                n_pair_invalid += one is not None
+            else:
+                assert pair.low == (alone.range_m, alone.azimuth_rad) and pair[:6] == one[:6]
             if not batch.valid[k]:
                 assert one is None
                 n_invalid += 1
@@ -148,7 +157,7 @@ def test_predict_polar_one_equals_the_vectorised_prediction():
             np.testing.assert_allclose(one.jacobian_sonar, batch.jacobian_sonar[k], rtol=1e-12, atol=1e-14)
             light = predict_polar_one(float(d[k]), float(a[k]), step, float(h[k]), jacobian=False)
             assert light.range_m == one.range_m and light.jacobian is None
-    assert n_valid > 60 and n_invalid > 20
+    assert n_valid > 60 and n_invalid > 20 and n_pair_invalid > 0
 
 
 def test_predict_polar_keeps_its_public_form():
