@@ -470,7 +470,7 @@ def _mark_left_view(tracks: list[_Track], fov: FieldOfView) -> None:
     if len(tracks) <= _FEW_TRACKS:
         r0, r1, a0, a1 = fov.range_min_m, fov.range_max_m, fov.azimuth_min_rad, fov.azimuth_max_rad
         for t in tracks:
-            r, a = t.state_lists()[0][:2]
+            r, a = t.x_list()[:2]
             t.left_view = not (r0 <= r <= r1 and a0 <= a <= a1)
         return
     X = np.array([t.x[:2] for t in tracks])
@@ -955,6 +955,10 @@ class _Track:
         Pl = self._P.tolist() if self._Pl is None else self._Pl
         return xl, Pl
 
+    def x_list(self) -> list[float]:
+        """``x`` in plain floats (``P`` left in its form: the snapshot and the rates need only ``x``)."""
+        return self._x.tolist() if self._xl is None else self._xl
+
     def set_state_lists(self, x: list[float], P: list[list[float]]) -> None:
         """Set the state in plain floats (the numpy form is built only if ``x`` or ``P`` is read)."""
         self._xl, self._Pl, self._x, self._P = x, P, None, None
@@ -1333,7 +1337,7 @@ class NavAidedPredictor:
         Q_fb = None
         eye = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         for t in tracks:
-            x = t.state_lists()[0]
+            x = t.x_list()
             one = self._transition_one(x, step, lo, hi, sigma, dt)
             if one is None:  # fallback: constant velocity at the last flow rates
                 if Q_fb is None:
@@ -1442,7 +1446,7 @@ class ConstantVelocityPredictor:
     def update(self, tracks: list[_Track], Z: np.ndarray, R: np.ndarray) -> None:
         _update(tracks, Z, R)
         for t in tracks:
-            t.rates = t.state_lists()[0][2:4]
+            t.rates = t.x_list()[2:4]
 
 
 def _constant_velocity_predict_one(x: list, P: list, Q: list, dt: float) -> tuple[list, list]:
@@ -1727,7 +1731,7 @@ class Tracker:
         )
 
     def _snapshot(self, t: _Track, status: str, matched: dict[int, int]) -> TrackState:
-        x = t.state_lists()[0]
+        x = t.x_list()
         return TrackState(
             t.track_id,
             status,  # type: ignore[arg-type]

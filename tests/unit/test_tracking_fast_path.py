@@ -261,11 +261,12 @@ def test_track_state_in_plain_floats_reads_back_as_arrays():
     t = tracking._Track(0, np.array([5.0, 0.1, 0.2]), np.eye(3))
     t.set_state_lists([6.0, 0.2, 0.3], [[1.0, 0.5, 0.0], [0.5, 2.0, 0.0], [0.0, 0.0, 3.0]])
     np.testing.assert_array_equal(t.position_covariance(), [[1.0, 0.5], [0.5, 2.0]])
+    assert t.x_list() == [6.0, 0.2, 0.3]
     assert isinstance(t.x, np.ndarray) and t.x.tolist() == [6.0, 0.2, 0.3]
     t.x[0] = 7.0
     t.P[1, 1] = 4.0
     x, P = t.state_lists()
-    assert x == [7.0, 0.2, 0.3] and P[1][1] == 4.0
+    assert x == [7.0, 0.2, 0.3] and P[1][1] == 4.0 and t.x_list() == x
     np.testing.assert_array_equal(t.position_covariance(), [[1.0, 0.5], [0.5, 4.0]])
     assert t.x_prior is None and t.F is None
     t.set_prior([1.0, 2.0, 3.0], [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]], tuple(range(9)), tuple(range(9)))
