@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from schemas import MapGrid, MapPoints, NavState, ScanLine, SonarFrame, decode, encode, encoding_of
-from services.common.geometry import SonarMount, rotation_zyx
 from services.seafloor_mapper.store import MapStore
 from services.sensor_bridge.sim.simulation import Simulation
 from tests.integration.conftest import wait_until
@@ -64,9 +63,8 @@ def _ping_messages(sim: Simulation, seq: int) -> tuple[SonarFrame, NavState]:
     return frame, nav
 
 
-def test_mapper_durability_restart_and_queries(bus, start_service, tmp_path):
-    db = tmp_path / "map.sqlite"
-    sim = Simulation("wave-basin")
+def _collect_scanlines(bus) -> tuple[dict[int, ScanLine], object]:
+    """The mapper's scan lines by ping as they arrive, and the subscriber (undeclare it when done)."""
     lines: dict[int, ScanLine] = {}
     lock = threading.Lock()
 
@@ -75,7 +73,13 @@ def test_mapper_durability_restart_and_queries(bus, start_service, tmp_path):
         with lock:
             lines[m.ping_seq] = m
 
-    sub = bus.session.declare_subscriber(bus.keys.mapper_scanline, on_line)
+    return lines, bus.session.declare_subscriber(bus.keys.mapper_scanline, on_line)
+
+
+def test_mapper_durability_restart_and_queries(bus, start_service, tmp_path):
+    db = tmp_path / "map.sqlite"
+    sim = Simulation("wave-basin")
+    lines, sub = _collect_scanlines(bus)
     cfg = [f"db_path:{db}", "commit_every_lines:5", "commit_every_s:0.2"]
     mapper = start_service("seafloor_mapper", *cfg)
     seqs = list(range(60, 100))  # basket-1 comes into view and grows to its critical point
@@ -126,56 +130,29 @@ def test_mapper_durability_restart_and_queries(bus, start_service, tmp_path):
 
 def test_mapper_compiled_kernel_gives_the_numpy_cores_scan_lines(bus, start_service, tmp_path):
     """``compiled_kernel: true``: the service compiles the numba kernel before it reports up, and its scan
-    lines are the numpy core's, bit for bit (computed here in-process from the same messages)."""
+    lines are those of a mapper on the numpy core, bit for bit, for the same messages."""
     pytest.importorskip("numba")
-    from services.seafloor_mapper import highlight
-
     sim = Simulation("wave-basin")
-    lines: dict[int, ScanLine] = {}
-    lock = threading.Lock()
-
-    def on_line(sample):
-        m = decode(sample.payload.to_bytes(), ScanLine, str(sample.key_expr))
-        with lock:
-            lines[m.ping_seq] = m
-
-    sub = bus.session.declare_subscriber(bus.keys.mapper_scanline, on_line)
-    # the first compile on a fresh clone can take 10-25 s on 2 cores: it happens before the token
-    start_service(
-        "seafloor_mapper", f"db_path:{tmp_path / 'map.sqlite'}", "compiled_kernel:true", timeout=90.0
-    )
-    seqs = list(range(60, 80))
-    sent = {}
-    for seq in seqs:
-        frame, nav = _ping_messages(sim, seq)
-        sent[seq] = (frame, nav)
-        bus.session.put(bus.keys.sonar_frame, encode(frame), encoding=encoding_of(SonarFrame))
-        bus.session.put(bus.keys.nav_state, encode(nav), encoding=encoding_of(NavState))
-    wait_until(lambda: len(lines) == len(seqs), 30, "a scan line per ping")
-    sub.undeclare()
-    was = highlight.use_compiled_kernel()
-    highlight.use_compiled_kernel(False)
-    try:
-        for seq, (frame, nav) in sent.items():
-            mount = SonarMount(tilt_rad=frame.tilt_rad, lever_arm_m=(0.0, 0.0, 0.0))
-            R = rotation_zyx(nav.roll_rad, nav.pitch_rad, nav.yaw_rad)
-            ref = highlight.extract_scanline(
-                highlight.linear_amplitude(
-                    frame.image, "linear" if frame.scale == "vendor" else frame.scale, frame.db_range
-                ),
-                frame.azimuths_rad,
-                frame.range_min_m,
-                frame.range_max_m,
-                frame.tx_beamwidth_rad,
-                mount,
-                nav.position_ned_m,
-                R,
-                nav.altitude_m,
-                near_field_rows=frame.near_field_corrupt_rows,
-            )
-            got = lines[seq]
-            assert np.array_equal(got.heights_m, np.asarray(ref.heights_m, got.heights_m.dtype)), seq
-            assert np.array_equal(got.points_ned_m, np.asarray(ref.points_ned, got.points_ned_m.dtype)), seq
-        assert sum(len(m.heights_m) for m in lines.values()) > 0
-    finally:
-        highlight.use_compiled_kernel(was)
+    messages = [_ping_messages(sim, seq) for seq in range(60, 80)]
+    runs = {}
+    for name, cfg in (("compiled", "compiled_kernel:true"), ("numpy", "compiled_kernel:false")):
+        lines, sub = _collect_scanlines(bus)
+        # the first compile on a fresh clone can take 10-25 s on 2 cores: it happens before the token
+        mapper = start_service("seafloor_mapper", f"db_path:{tmp_path / name}.sqlite", cfg, timeout=90.0)
+        for frame, nav in messages:
+            bus.session.put(bus.keys.sonar_frame, encode(frame), encoding=encoding_of(SonarFrame))
+            bus.session.put(bus.keys.nav_state, encode(nav), encoding=encoding_of(NavState))
+        wait_until(lambda lines=lines: len(lines) == len(messages), 30, f"a scan line per ping ({name})")
+        sub.undeclare()
+        mapper.stop()
+        wait_until(lambda: not bus.is_alive("seafloor_mapper"), 10, "the mapper's token to vanish")
+        runs[name] = (lines, mapper.output())
+    (compiled, log), (numpy_core, numpy_log) = runs["compiled"], runs["numpy"]
+    ready, up = log.find("compiled extraction kernel ready"), log.find("seafloor_mapper up")
+    assert 0 <= ready < up, log
+    assert "compiled extraction kernel" not in numpy_log
+    assert sum(len(m.heights_m) for m in compiled.values()) > 0
+    for seq, got in compiled.items():
+        ref = numpy_core[seq]
+        assert np.array_equal(got.heights_m, ref.heights_m), seq
+        assert np.array_equal(got.points_ned_m, ref.points_ned_m), seq
