@@ -599,17 +599,6 @@ def mat3_tmul(A: Mat3, B: Mat3) -> Mat3:
     )  # fmt: skip
 
 
-def mat3_mul_transpose(A: Mat3, B: Mat3) -> Mat3:
-    """``A·Bᵀ`` of two 9-tuples (with :func:`mat3_mul`, a covariance's ``F·P·Fᵀ``)."""
-    a0, a1, a2, a3, a4, a5, a6, a7, a8 = A
-    b0, b1, b2, b3, b4, b5, b6, b7, b8 = B
-    return (
-        a0 * b0 + a1 * b1 + a2 * b2, a0 * b3 + a1 * b4 + a2 * b5, a0 * b6 + a1 * b7 + a2 * b8,
-        a3 * b0 + a4 * b1 + a5 * b2, a3 * b3 + a4 * b4 + a5 * b5, a3 * b6 + a4 * b7 + a5 * b8,
-        a6 * b0 + a7 * b1 + a8 * b2, a6 * b3 + a7 * b4 + a8 * b5, a6 * b6 + a7 * b7 + a8 * b8,
-    )  # fmt: skip
-
-
 def mat3_apply(A: Mat3, v) -> Vec3:
     """``A·v`` for a 9-tuple ``A`` and a 3-vector ``v``."""
     x, y, z = v
@@ -678,7 +667,6 @@ __all__ += [
     "euler_zyx_fast",
     "mat3_mul",
     "mat3_tmul",
-    "mat3_mul_transpose",
     "mat3_apply",
     "mat3_apply_transpose",
     "so3_exp_fast",

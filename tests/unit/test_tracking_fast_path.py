@@ -337,14 +337,6 @@ def test_few_pair_association_equals_the_numpy_one(monkeypatch):
     assert n_conflicts > 20  # the cluster solver ran behind both
 
 
-def test_mat3_mul_transpose_is_a_times_b_transposed():
-    rng = np.random.default_rng(18)
-    for _ in range(50):
-        A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 3))
-        got = g.mat3_mul_transpose(tuple(A.ravel()), tuple(B.ravel()))
-        np.testing.assert_allclose(np.reshape(got, (3, 3)), A @ B.T, rtol=1e-14, atol=1e-15)
-
-
 def test_fan_plane_distance_one_equals_the_numpy_one():
     rng = np.random.default_rng(19)
     ra, rb = rng.uniform(0.5, 40.0, (2, 200))
