@@ -11,7 +11,7 @@ from .errors import ConfigError, DecodeError, FlsightError
 from .health import Health
 from .keys import SCHEMA_OF, Keys, schema_for_key
 from .mapping import MapGrid, MapPoints, MapSummary, ScanLine
-from .nav import Altitude, Attitude, Depth, DvlVelocity, NavState
+from .nav import Altitude, Attitude, Depth, DvlVelocity, GroundVelocity, NavState, PositionFix
 from .sonar import SonarFrame
 from .tracking import Alert, Detection, Detections, Flows, FlowVector, Track, Tracks
 from .trigger import InspectionTrigger, MissionCommand, OperatorCommand, TriggerState, TriggerStatus
@@ -29,6 +29,7 @@ __all__ = [
     "FlowVector",
     "Flows",
     "FlsightError",
+    "GroundVelocity",
     "Header",
     "Health",
     "InspectionTrigger",
@@ -38,6 +39,7 @@ __all__ = [
     "MapSummary",
     "Message",
     "MissionCommand",
+    "PositionFix",
     "NavState",
     "NdArray",
     "OperatorCommand",

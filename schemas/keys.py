@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from .base import ID_MAX_LEN, Message
 from .health import Health
 from .mapping import MapSummary, ScanLine
-from .nav import Altitude, Attitude, Depth, DvlVelocity, NavState
+from .nav import Altitude, Attitude, Depth, DvlVelocity, GroundVelocity, NavState, PositionFix
 from .sonar import SonarFrame
 from .tracking import Alert, Detections, Flows, Tracks
 from .trigger import InspectionTrigger, MissionCommand, OperatorCommand, TriggerState, TriggerStatus
@@ -27,6 +27,8 @@ SCHEMA_OF: dict[str, type[Message]] = {
     "nav/attitude": Attitude,
     "nav/altitude": Altitude,
     "nav/depth": Depth,
+    "nav/position": PositionFix,
+    "nav/velocity": GroundVelocity,
     "nav/state": NavState,
     "tracker/detections": Detections,
     "tracker/flow": Flows,
@@ -75,6 +77,8 @@ class Keys:
     nav_attitude = property(lambda self: self.topic("nav/attitude"))
     nav_altitude = property(lambda self: self.topic("nav/altitude"))
     nav_depth = property(lambda self: self.topic("nav/depth"))
+    nav_position = property(lambda self: self.topic("nav/position"))
+    nav_velocity = property(lambda self: self.topic("nav/velocity"))
     nav_state = property(lambda self: self.topic("nav/state"))
     tracker_detections = property(lambda self: self.topic("tracker/detections"))
     tracker_flow = property(lambda self: self.topic("tracker/flow"))

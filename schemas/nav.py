@@ -81,6 +81,43 @@ class Depth(Message):
     sigma_m: float = Field(0.0, ge=0, description="1-σ (m).")
 
 
+class PositionFix(Message):
+    """A geodetic position of the vehicle body origin: GNSS at the surface, USBL/LBL, or the navigation a
+    recording carries (an ARIS file's Latitude/Longitude). WGS 84; navigation takes its first valid fix
+    as the geodetic origin of its local NED frame."""
+
+    SCHEMA = "flsight.nav.PositionFix"
+    FRAME_ID = "wgs84"
+
+    latitude_deg: float = Field(ge=-90, le=90, description="Latitude (deg, WGS 84, north positive).")
+    longitude_deg: float = Field(ge=-180, le=180, description="Longitude (deg, WGS 84, east positive).")
+    horizontal_sigma_m: float = Field(gt=0, le=100_000, description="1-σ of each horizontal axis (m).")
+    sensor: Literal["gnss", "usbl", "lbl", "ins", "recording"] = Field(
+        description="What fixed the position; 'recording': a file's own navigation, origin unknown."
+    )
+
+
+class GroundVelocity(Message):
+    """Velocity over the ground from something other than a DVL's bottom track: an INS, a speed log, or
+    the navigation a recording carries (an ARIS file's Velocity along its Heading). It has no beams, so
+    it gives no altitude; navigation dead-reckons with it where no DVL speaks."""
+
+    SCHEMA = "flsight.nav.GroundVelocity"
+
+    velocity_mps: NdArray("f8", shape=(3,)) = Field(
+        description="Velocity over ground (m/s) in velocity_frame."
+    )
+    velocity_frame: Literal["body", "earth"] = Field(
+        description="Frame of velocity_mps: vehicle body (FRD) or earth (NED)."
+    )
+    velocity_covariance: NdArray("f8", shape=(3, 3)) = Field(
+        description="Covariance of velocity_mps (m²/s²)."
+    )
+    sensor: Literal["ins", "speed_log", "recording"] = Field(
+        description="What measured it; 'recording': a file's own navigation, instrument unknown."
+    )
+
+
 class NavState(Message):
     """Navigation at the exact stamp of one sonar ping (``header.stamp_ns`` = the ping's stamp).
 

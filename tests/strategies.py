@@ -115,6 +115,28 @@ def depth(draw):
 
 
 @st.composite
+def position_fix(draw):
+    return S.PositionFix.build(
+        **_hdr(draw, S.PositionFix),
+        latitude_deg=draw(st.floats(-90, 90)),
+        longitude_deg=draw(st.floats(-180, 180)),
+        horizontal_sigma_m=draw(st.floats(0.01, 1000)),
+        sensor=draw(st.sampled_from(["gnss", "usbl", "lbl", "ins", "recording"])),
+    )
+
+
+@st.composite
+def ground_velocity(draw):
+    return S.GroundVelocity.build(
+        **_hdr(draw, S.GroundVelocity),
+        velocity_mps=draw(vec(3)),
+        velocity_frame=draw(st.sampled_from(["body", "earth"])),
+        velocity_covariance=draw(cov(3)),
+        sensor=draw(st.sampled_from(["ins", "speed_log", "recording"])),
+    )
+
+
+@st.composite
 def nav_state(draw):
     valid = draw(st.booleans())
     return S.NavState.build(
@@ -352,6 +374,8 @@ STRATEGIES = {
     S.Attitude: attitude(),
     S.Altitude: altitude(),
     S.Depth: depth(),
+    S.PositionFix: position_fix(),
+    S.GroundVelocity: ground_velocity(),
     S.NavState: nav_state(),
     S.Detections: detections(),
     S.Flows: flows(),

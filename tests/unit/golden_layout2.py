@@ -101,6 +101,15 @@ def golden_messages() -> dict[type[S.Message], S.Message]:
     )
     build(S.Altitude, 4, altitude_m=7.25, sensor="dvl", sigma_m=0.05)
     build(S.Depth, 5, depth_m=42.5, sigma_m=0.02)
+    build(S.PositionFix, 21, latitude_deg=43.6123, longitude_deg=-7.25, horizontal_sigma_m=2.5, sensor="usbl")
+    build(
+        S.GroundVelocity,
+        22,
+        velocity_mps=np.array([1.25, -0.125, 0.0625]),
+        velocity_frame="earth",
+        velocity_covariance=np.arange(9, dtype="f8").reshape(3, 3) * 0.001 + 0.0001,
+        sensor="ins",
+    )
     build(
         S.NavState,
         6,
