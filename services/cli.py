@@ -70,6 +70,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         return 130
 
 
+def _cmd_process(args: argparse.Namespace) -> int:
+    from .process import ProcessOptions, run_process
+
+    opts = ProcessOptions(
+        files=args.files,
+        out=args.out,
+        deploy=args.deploy,
+        cfg=args.cfg or [],
+        nav=args.nav or [],
+        one_dive=args.one_dive,
+        jobs=args.jobs,
+        quiet=args.quiet,
+        timeout_s=args.timeout,
+    )
+    return run_process(opts)
+
+
 def _cmd_monitor(args: argparse.Namespace) -> int:
     from .common.config import load_settings
     from .common.entry import setup_logging
@@ -261,6 +278,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--deploy", default=None, help="Deploy YAML (default: the packaged vehicle.yaml).")
     s.add_argument("--timeout", type=float, default=900.0, help="Give up on one run after this many seconds.")
     s.set_defaults(func=_cmd_evaluate)
+
+    s = sub.add_parser(
+        "process", help="Run the stack over recordings (.aris, Oculus, PD0, MCAP): map, triggers, report."
+    )
+    s.add_argument(
+        "files",
+        nargs="+",
+        metavar="FILE",
+        help="Recordings: each sonar file is a dive; navigation-only files (PD0) join every dive by time.",
+    )
+    s.add_argument("--out", required=True, help="Folder for summary.json, report.md, triggers.json, export/.")
+    s.add_argument("--deploy", default=None, help="Deploy YAML (default: the packaged vehicle.yaml).")
+    s.add_argument(
+        "--cfg",
+        action="append",
+        metavar="SERVICE.KEY:VALUE",
+        help="A setting of one service, e.g. sensor_bridge.mount_tilt_deg:12 (repeatable).",
+    )
+    s.add_argument(
+        "--nav", action="append", metavar="FILE", help="A navigation file (PD0) of the dives (repeatable)."
+    )
+    s.add_argument(
+        "--one-dive", action="store_true", help="All sonar files are one dive, merged by time (one report)."
+    )
+    s.add_argument("--jobs", type=int, default=1, help="Dives processed at once (each its own stack).")
+    s.add_argument("--timeout", type=float, default=3600.0, help="Give up on one dive after this many s.")
+    s.add_argument("--quiet", action="store_true", help="No progress line.")
+    s.set_defaults(func=_cmd_process)
 
     s = sub.add_parser("monitor", help="Serve the topside dashboard of every vehicle on localhost.")
     from .common.config import add_common_flags
