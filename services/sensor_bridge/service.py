@@ -49,6 +49,11 @@ class BridgeSettings(ServiceSettings):
         None, description="Override the scenario's realism preset (source=sim; sim/realism.py)."
     )
     file: str | None = Field(None, description="File to play (source=file): .aris, Oculus raw, PD0, MCAP.")
+    more_files: list[str] = Field(
+        default_factory=list,
+        description="Further files of the same dive (source=file), merged with file by stamp: a DVL's PD0 "
+        "beside a sonar file, or a dive's consecutive sonar files.",
+    )
     rate: Literal["realtime", "lockstep", "asap"] = Field("realtime", description="Pacing (see module doc).")
     speed: float = Field(1.0, gt=0, le=1000, description="Real-time factor for rate=realtime.")
     pace_on: dict[str, str] = Field(

@@ -24,9 +24,12 @@ from schemas.sonar import SonarFrame
 
 from ..common.geometry import janus_beam_directions
 
-__all__ = ["SimSource", "FileSource", "McapSource", "open_source", "SENSOR_TOPICS"]
+__all__ = ["SimSource", "FileSource", "McapSource", "MergedSource", "open_source", "SENSOR_TOPICS"]
 
-SENSOR_TOPICS = ("sonar/frame", "nav/dvl", "nav/attitude", "nav/altitude", "nav/depth")
+# what the simulated vehicle carries: a sonar, a DVL, an MRU, an altimeter and a depth sensor
+SIM_TOPICS = ("sonar/frame", "nav/dvl", "nav/attitude", "nav/altitude", "nav/depth")
+# what a bridge may publish: a recording may also carry a position fix and a velocity that is no DVL's
+SENSOR_TOPICS = (*SIM_TOPICS, "nav/position", "nav/velocity")
 
 
 def _source_name(file_name: str) -> str:
@@ -48,7 +51,7 @@ class _Seq:
 class SimSource:
     """The simulator as a source (ground truth stays inside the simulator; see the demo)."""
 
-    topics = SENSOR_TOPICS
+    topics = SIM_TOPICS
 
     def __init__(self, scenario: str, seed: int | None = None, realism: str | None = None) -> None:
         from .sim.loading import load_scenario
@@ -285,13 +288,42 @@ class McapSource:
                 yield topic, decode_any(rec.payload, rec.key)
 
 
-def open_source(settings: Any) -> SimSource | FileSource | McapSource:
+class MergedSource:
+    """Several files of one dive (a sonar file and a DVL file, or consecutive sonar files) as one
+    source, merged by stamp. Each file's messages keep their own order; a tie goes to the file named
+    first. A file's own error (damaged, truncated) stops the merge after every message stamped before
+    it has been yielded."""
+
+    def __init__(self, sources: list[FileSource | McapSource]) -> None:
+        self.sources = sources
+        self.topics = tuple(dict.fromkeys(t for s in sources for t in s.topics))
+
+    def messages(self) -> Iterator[tuple[str, Message]]:
+        import heapq
+
+        def keyed(i: int, src: FileSource | McapSource) -> Iterator[tuple[int, int, str, Message]]:
+            for topic, msg in src.messages():
+                yield msg.header.stamp_ns, i, topic, msg
+
+        streams = [keyed(i, s) for i, s in enumerate(self.sources)]
+        for _, _, topic, msg in heapq.merge(*streams, key=lambda x: (x[0], x[1])):
+            yield topic, msg
+
+
+def _open_file(path: str, replay_topics: str) -> FileSource | McapSource:
+    from .readers import detect_format
+
+    if detect_format(path) == "mcap":
+        return McapSource(path, replay_topics)
+    return FileSource(path)
+
+
+def open_source(settings: Any) -> SimSource | FileSource | McapSource | MergedSource:
     if settings.source == "sim":
         return SimSource(settings.scenario, settings.seed, getattr(settings, "realism", None))
     if not settings.file:
         raise ConfigError("sensor_bridge: field file is required when source is 'file'")
-    from .readers import detect_format
-
-    if detect_format(settings.file) == "mcap":
-        return McapSource(settings.file, settings.replay_topics)
-    return FileSource(settings.file)
+    files = [settings.file, *getattr(settings, "more_files", [])]
+    if len(files) == 1:
+        return _open_file(settings.file, settings.replay_topics)
+    return MergedSource([_open_file(f, settings.replay_topics) for f in files])
