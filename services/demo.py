@@ -1,52 +1,40 @@
 """``flsight demo``: a whole simulated mission through the real vehicle stack, then a report.
 
-The launcher hosts a Zenoh router on a free loopback port and starts every implemented service as
-its own process; the bridge plays the scenario in ``lockstep`` (so no consumer sheds a frame and the
-same seed gives the same report); this process joins as a client, records what the services publish,
-waits until every service has processed the last frame, stops the stack and compares the results
-with the simulator's ground truth (which never crosses the vehicle's bus).
+The stack runs in lockstep (:func:`services.stackrun.run_lockstep`: every service its own process over
+a loopback Zenoh router, the bridge playing the scenario so that no consumer sheds a frame and the same
+seed gives the same report); the demo then compares the results with the simulator's ground truth
+(which never crosses the vehicle's bus).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import socket
-import sys
-import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
-import zenoh
 
-from schemas.codec import decode
-from schemas.errors import ConfigError, DecodeError
-from schemas.health import Health
-from schemas.keys import Keys
+from schemas.errors import ConfigError
 from schemas.nav import NavState
-from schemas.sonar import SonarFrame
-from schemas.tracking import Detections, Flows, Tracks
 from schemas.trigger import InspectionTrigger
 
-from .common.config import ZenohSettings
 from .common.launcher import Launcher, service_available
-from .common.session import open_session
 from .sensor_bridge.sim.realism import PRESETS
+from .stackrun import PER_PING_TOPIC, BusWatch, prepare_outputs, run_lockstep, trigger_records
 
-__all__ = ["DemoOptions", "run_demo", "DEFAULT_DEPLOY", "MISSING_ISSUES", "REALISM_PRESETS"]
+__all__ = [
+    "DemoOptions",
+    "run_demo",
+    "DEFAULT_DEPLOY",
+    "MISSING_ISSUES",
+    "PER_PING_TOPIC",
+    "REALISM_PRESETS",
+]
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DEPLOY = REPO / "deploy" / "vehicle.yaml"
-# per-ping output of each consumer: how the bridge and the demo see its progress
-PER_PING_TOPIC = {
-    "navigation": "nav/state",
-    "obstacle_tracker": "tracker/tracks",
-    "seafloor_mapper": "mapper/scanline",
-}
 REALISM_PRESETS = tuple(PRESETS)  # ideal, realistic, harsh
 MISSING_ISSUES = {
     "obstacle_tracker": "issue 6",
@@ -67,119 +55,6 @@ class DemoOptions:
     record: str | Path | None = None
     replay: str | Path | None = None
     realism: str | None = None  # ideal | realistic | harsh; None: the scenario's own (default realistic)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class _FanPicker:
-    """Keeps the ping with the most confirmed navigation-aided tracks, with its frame, detections and
-    flows, for the report's fan picture (the topside dashboard's drawing)."""
-
-    KEPT = 16
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.recent: dict[str, dict[int, Any]] = {"frame": {}, "detections": {}, "tracks": {}, "flows": {}}
-        self.best: dict[str, Any] = {}
-        self.best_seq: int | None = None
-        self.best_score = 0
-
-    def on(self, what: str, cls: type, sample: zenoh.Sample) -> None:
-        try:
-            m = decode(sample.payload.to_bytes(), cls, str(sample.key_expr))
-        except DecodeError:
-            return
-        seq = m.header.seq if what == "frame" else m.ping_seq
-        with self.lock:
-            if seq == self.best_seq:
-                self.best[what] = m
-            kept = self.recent[what]
-            kept[seq] = m
-            while len(kept) > self.KEPT:
-                kept.pop(next(iter(kept)))
-            if what == "tracks":
-                score = sum(t.status == "confirmed" and t.model == "nav_aided" for t in m.tracks)
-                if score > self.best_score and seq in self.recent["frame"]:
-                    self.best_score, self.best_seq = score, seq
-                    self.best = {k: v.get(seq) for k, v in self.recent.items()}
-
-    def write(self, path: Path, vehicle_id: str) -> str | None:
-        from .topside.render import fan_picture
-        from .topside.state import FrameBundle
-
-        with self.lock:
-            b = dict(self.best)
-        if b.get("frame") is None:
-            return None
-        bundle = FrameBundle(vehicle_id, b["frame"], b.get("detections"), b.get("tracks"), b.get("flows"))
-        cv2.imwrite(str(path), fan_picture(bundle, 640))
-        return path.name
-
-
-class _Recorder:
-    """Collects, from the demo's own client session, what the stack publishes."""
-
-    def __init__(self, keys: Keys) -> None:
-        self.keys = keys
-        self.fan = _FanPicker()
-        self.lock = threading.Lock()
-        self.nav: dict[int, NavState] = {}
-        self.triggers: list[InspectionTrigger] = []
-        self.health: dict[str, Health] = {}
-        self.alive: set[str] = set()
-        self.rejected = 0
-
-    def on_nav(self, sample: zenoh.Sample) -> None:
-        try:
-            m = decode(sample.payload.to_bytes(), NavState, str(sample.key_expr))
-        except DecodeError:
-            self.rejected += 1
-            return
-        if m.ping_seq is None:  # a DVL track state, not one of the pings
-            return
-        with self.lock:
-            self.nav[m.ping_seq] = m
-
-    def on_trigger(self, sample: zenoh.Sample) -> None:
-        try:
-            m = decode(sample.payload.to_bytes(), InspectionTrigger, str(sample.key_expr))
-        except DecodeError:
-            self.rejected += 1
-            return
-        with self.lock:
-            self.triggers.append(m)
-
-    def trigger_caught_up(self) -> bool:
-        """The trigger has looked at the map after the last scan line the mapper published."""
-        mapper, trig = self.health.get("seafloor_mapper"), self.health.get("detection_trigger")
-        if trig is None:
-            return False
-        lines = mapper.messages_out.get(self.keys.mapper_scanline, 0) if mapper else 0
-        return trig.stats.get("lines") == lines and trig.stats.get("evaluated_lines") == lines
-
-    def on_health(self, sample: zenoh.Sample) -> None:
-        try:
-            m = decode(sample.payload.to_bytes(), Health, str(sample.key_expr))
-        except DecodeError:
-            self.rejected += 1
-            return
-        with self.lock:
-            self.health[m.service] = m
-
-    def on_token(self, sample: zenoh.Sample) -> None:
-        name = str(sample.key_expr).rsplit("/", 1)[-1]
-        with self.lock:
-            (self.alive.add if sample.kind == zenoh.SampleKind.PUT else self.alive.discard)(name)
-
-
-def _progress(msg: str, quiet: bool) -> None:
-    if not quiet and msg:
-        sys.stderr.write(msg + "\n")
-        sys.stderr.flush()
 
 
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
@@ -208,24 +83,9 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
     deploy = Path(opts.deploy) if opts.deploy else DEFAULT_DEPLOY
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    lock = threading.Lock()
-    log_file = None
-
-    def on_line(name: str, line: str) -> None:
-        with lock:
-            log_file.write(f"[{name}] {line}\n")
-            log_file.flush()
-
-    # which services run (their settings are checked below, with the arguments the demo adds)
-    probe = Launcher(
-        deploy, router_listen=[endpoint], host_router=False, on_line=lambda *_: None, validate=False
-    )
-    consumers = {n: t for n, t in PER_PING_TOPIC.items() if n in probe.children}
-    pace = "{" + ", ".join(f"{n}: {t}" for n, t in consumers.items()) + "}"
-    common = ["--cfg", "health_period_s:0.25"]
-    extra = {name: list(common) for name in probe.children}
+    # which services run (their settings are checked by run_lockstep, with the arguments added here)
+    children = Launcher(deploy, host_router=False, on_line=lambda *_: None, validate=False).children
+    extra: dict[str, list[str]] = {name: [] for name in children}
     if opts.replay:
         source = ["source:file", f"file:{Path(opts.replay).resolve()}"]
     else:
@@ -233,10 +93,9 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         if realism is not None:
             source.append(f"realism:{realism}")
     db_path = out / "map.sqlite"
-    trigger_db = out / "triggers.sqlite"
-    nav_state = out / "nav.sqlite"
-    for stale in [*out.glob("map.sqlite*"), *out.glob("triggers.sqlite*"), *out.glob("nav.sqlite*")]:
-        stale.unlink()  # a demo maps from scratch: same seed, same report
+    # a demo maps from scratch into fresh databases in its folder: same seed, same report
+    for name, args in prepare_outputs(children, out).items():
+        extra[name] += args
     from .sensor_bridge.sim.profiles import resolve_profile
 
     profile = resolve_profile(scenario.profile_spec())
@@ -247,113 +106,24 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     if "seafloor_mapper" in extra and world.realism.imaging.beam_support <= 1.0:
         # the ideal world's sonar is a hypothetical one whose beam stops at +-s/2: the mapper is told so
         extra["seafloor_mapper"] += ["--cfg", f"elevation_patterns:{{{profile.name}: {{shape: hard}}}}"]
-    if "detection_trigger" in extra:
-        extra["detection_trigger"] += [
-            "--cfg",
-            f"db_path:{trigger_db.resolve()}",
-            "--cfg",
-            f"map_db_path:{db_path.resolve()}",  # a restarted trigger rebuilds its grid from the map
-            "--cfg",
-            "scenario.return_mode:immediate",
-            "--cfg",
-            "update_period_s:0.5",
-        ]
-    if "navigation" in extra:
-        # one state per ping, interpolated: the live stack's extrapolated state first (publish_now) would
-        # pair a ping with whichever state its consumers saw first, which the same seed need not repeat
-        extra["navigation"] += ["--cfg", "publish_now:false"]
-        # its durable state in this demo's folder, never the deploy file's (shared by every run from the
-        # same directory: two demos at once would write one file)
-        extra["navigation"] += ["--cfg", f"state_path:{nav_state.resolve()}"]
-    if "seafloor_mapper" in extra:
-        # one transaction per scan line: each is published as soon as it is durable, which is what the
-        # lockstep bridge waits on (the deployed default batches 20 lines or 0.5 s)
-        extra["seafloor_mapper"] += ["--cfg", f"db_path:{db_path.resolve()}", "--cfg", "commit_every_lines:1"]
-    extra["sensor_bridge"] = common + [
-        # a demo is one fresh dive into fresh databases: its pings are numbered from 0, as the report shows
-        a
-        for item in [*source, "rate:lockstep", f"pace_on:{pace}", "seq_base:0"]
-        for a in ("--cfg", item)
-    ]
-    # a bad setting refuses the demo here (ConfigError naming every bad service), before anything runs
-    launcher = Launcher(deploy, router_listen=[endpoint], extra_args=extra, on_line=on_line)
-    log_file = (out / "services.log").open("w")
-    keys = Keys(launcher.spec.vehicle_id)
-    rec = _Recorder(keys)
-    started = time.monotonic()
-    launcher.start_router()
-    session = open_session(ZenohSettings(mode="client", connect=[endpoint]))
-    completed = False
-    recorder = None
-    try:
-        # every subscription of this process is in place before the first service starts
-        subs = [
-            session.declare_subscriber(keys.nav_state, rec.on_nav),
-            session.declare_subscriber(keys.trigger_event, rec.on_trigger),
-            session.declare_subscriber(f"{keys.prefix}/status/*", rec.on_health),
-            session.liveliness().declare_subscriber(f"{keys.prefix}/health/*", rec.on_token, history=True),
-        ]
-        for what, key, cls in (
-            ("frame", keys.sonar_frame, SonarFrame),
-            ("detections", keys.tracker_detections, Detections),
-            ("tracks", keys.tracker_tracks, Tracks),
-            ("flows", keys.tracker_flow, Flows),
-        ):
-            subs.append(session.declare_subscriber(key, lambda x, w=what, c=cls: rec.fan.on(w, c, x)))
-        if opts.record:
-            from .sensor_bridge.recorder import BusRecorder
-
-            meta = {"scenario": scenario_arg, "seed": str(seed), "vehicle_id": keys.vehicle_id}
-            if realism is not None:
-                meta["realism"] = realism
-            recorder = BusRecorder(session, keys, opts.record, meta)
-        launcher.start_services()
-        frames_expected = scenario.frames
-        deadline = started + opts.timeout_s
-        last_line, last_print, finished_at = "", 0.0, time.monotonic()
-        while time.monotonic() < deadline:
-            launcher.poll()
-            if launcher.failed:  # a service exited on a configuration error: the run cannot complete
-                _progress(f"demo: {', '.join(launcher.failed)} failed on a configuration error", opts.quiet)
-                break
-            with rec.lock:
-                bridge = rec.health.get("sensor_bridge")
-                done_bridge = bridge is not None and bridge.state == "finished"
-                published = bridge.messages_out.get(keys.sonar_frame, 0) if bridge else 0
-                seen = {
-                    n: rec.health[n].last_input_seq.get(keys.sonar_frame, -1) if n in rec.health else -1
-                    for n in consumers
-                }
-                n_nav = len(rec.nav)
-            line = (
-                f"demo {scenario.name}: frames {published}/{frames_expected}, nav states {n_nav}, "
-                f"services up {len(rec.alive)}/{len(launcher.children)}"
-            )
-            if line != last_line and time.monotonic() - last_print > 1.0:
-                _progress(line, opts.quiet)
-                last_line, last_print = line, time.monotonic()
-            if done_bridge:
-                caught_up = (
-                    all(s >= published - 1 for s in seen.values())
-                    and ("navigation" not in consumers or n_nav >= published)
-                    and ("detection_trigger" not in launcher.children or rec.trigger_caught_up())
-                )
-                if caught_up or time.monotonic() - finished_at > 30.0:
-                    completed = caught_up and published == frames_expected
-                    break
-            else:
-                finished_at = time.monotonic()
-            time.sleep(0.1)
-        for s in subs:
-            s.undeclare()
-    finally:
-        if recorder is not None:
-            recorder.close()
-        session.close()
-        launcher.shutdown()
-        log_file.close()
-    _progress("", opts.quiet)
-    duration = time.monotonic() - started
+    meta = {"scenario": scenario_arg, "seed": str(seed)}
+    if realism is not None:
+        meta["realism"] = realism
+    run = run_lockstep(
+        deploy,
+        source,
+        extra,
+        out / "services.log",
+        label=f"demo {scenario.name}",
+        frames_expected=scenario.frames,
+        timeout_s=opts.timeout_s,
+        quiet=opts.quiet,
+        record=opts.record,
+        record_meta=meta,
+    )
+    rec, launcher, consumers, completed = run.watch, run.launcher, run.consumers, run.completed
+    keys = rec.keys
+    duration = run.duration_s
     summary = build_summary(scenario, seed, rec, launcher, consumers, duration, completed, realism=realism)
     summary["realism"] = world.realism.as_dict()
     summary["injected_errors"] = world.errors.as_dict()
@@ -431,7 +201,7 @@ def object_top_height(tops: np.ndarray, band_m: float = 0.03) -> float | None:
 
 
 def map_results(
-    scenario: Any, seed: int, db_path: Path, out: Path, rec: _Recorder, realism: str | None = None
+    scenario: Any, seed: int, db_path: Path, out: Path, rec: BusWatch, realism: str | None = None
 ) -> dict[str, Any]:
     """The map the mapper left on disk, against the scene's objects; writes the height-map picture."""
     from .seafloor_mapper.export import render_height_map_png
@@ -517,7 +287,7 @@ def tracker_results(stats: dict[str, float]) -> dict[str, Any]:
 
 
 def trigger_results(
-    scenario: Any, seed: int, rec: _Recorder, out: Path, realism: str | None = None
+    scenario: Any, seed: int, rec: BusWatch, out: Path, realism: str | None = None
 ) -> dict[str, Any]:
     """Triggers as published, matched to the scene's objects: one trigger per object is the contract."""
     from .sensor_bridge.sim.simulation import Simulation
@@ -528,26 +298,7 @@ def trigger_results(
     for t in rec.triggers:
         if t.trigger_id not in latest or t.revision >= latest[t.trigger_id].revision:
             latest[t.trigger_id] = t
-    (out / "triggers.json").write_text(
-        json.dumps(
-            [
-                {
-                    "trigger_id": t.trigger_id,
-                    "object_id": t.object_id,
-                    "revision": t.revision,
-                    "stamp_ns": t.header.stamp_ns,
-                    "position_ned_m": [round(float(x), 4) for x in t.position_ned_m],
-                    "height_m": round(t.height_m, 4),
-                    "height_sigma_m": round(t.height_sigma_m, 4),
-                    "position_sigma_m": round(t.position_sigma_m, 4),
-                    "support_scanlines": t.support_scanlines,
-                }
-                for t in rec.triggers
-            ],
-            indent=2,
-        )
-        + "\n"
-    )
+    (out / "triggers.json").write_text(json.dumps(trigger_records(rec.triggers), indent=2) + "\n")
     matched: dict[str, tuple[str, float]] = {}  # trigger id -> (object id, distance)
     objects = [o for o in truth.objects]
     for tid, t in latest.items():
@@ -579,7 +330,7 @@ def trigger_results(
 def build_summary(
     scenario: Any,
     seed: int,
-    rec: _Recorder,
+    rec: BusWatch,
     launcher: Launcher,
     consumers: dict[str, str],
     duration: float,

@@ -17,7 +17,8 @@ from types import SimpleNamespace
 import pytest
 
 from services.common.launcher import Launcher
-from services.demo import _Recorder, build_summary, render_report
+from services.demo import build_summary, render_report
+from services.stackrun import BusWatch
 from tests.integration.conftest import Bus, free_port, spawn, wait_until
 
 pytestmark = pytest.mark.integration
@@ -197,7 +198,7 @@ services:
         assert re.search(r"^\[launcher\] +field sonar_lever_arm_m: ", logged, flags=re.M), logged
 
         # the demo's report names it with its reason (the report of this launcher's run)
-        rec = _Recorder(bus.keys)
+        rec = BusWatch(bus.keys)
         summary = build_summary(SimpleNamespace(name="edited", frames=0), 1, rec, launcher, {}, 1.0, False)
         missing = summary["missing_services"]["obstacle_tracker"]
         assert missing.startswith("exited on a configuration error, not restarted: obstacle_tracker: ")
