@@ -1,4 +1,6 @@
-"""Map exports: PLY and LAS 1.2 round trips and header fields, the height-map PNG, the grid CSV."""
+"""Map exports: PLY and local LAS 1.4 round trips and header fields, the height-map PNG, the grid CSV.
+
+The geo-referenced exports (LAS with a CRS, GeoTIFF, the PNG's graticule) are in test_export_geo.py."""
 
 from __future__ import annotations
 
@@ -6,13 +8,13 @@ import datetime as dt
 import struct
 
 import cv2
+import laspy
 import numpy as np
 import pytest
 
 from schemas.errors import FlsightError
 from services.common.heightgrid import HeightGrid
 from services.seafloor_mapper.export import (
-    LAS_HEADER_SIZE,
     ExportError,
     MapMarker,
     export_grid_csv,
@@ -20,7 +22,6 @@ from services.seafloor_mapper.export import (
     export_ply,
     height_colours,
     read_grid_csv,
-    read_las,
     read_ply,
     render_height_map_png,
 )
@@ -55,46 +56,41 @@ def test_ply_round_trip_axes_are_east_north_up(tmp_path):
     assert path.stat().st_size == len(path.read_bytes().split(b"end_header\n")[0]) + 11 + len(h) * 35
 
 
-def test_las_header_fields_and_round_trip(tmp_path):
+def test_las_header_fields_and_round_trip_without_an_origin(tmp_path):
     pts, h, seq = cloud()
-    stamps = 1_700_000_000_000_000_000 + seq * 100_000_000
+    stamps = 1_700_000_000_000_000_000 + seq * 100_000_000  # 2023-11-14, UTC ns
     path = tmp_path / "map.las"
-    hdr = export_las(path, pts, h, ping_seq=seq, stamps_ns=stamps, created=dt.date(2024, 3, 1))
+    out = export_las(path, pts, h, ping_seq=seq, stamps_ns=stamps, created=dt.date(2024, 3, 1))
+    assert out.crs is None and out.n_points == len(h) and out.point_format == 7
+    assert any("no geodetic origin" in w for w in out.warnings)
     raw = path.read_bytes()
-    assert len(raw) == LAS_HEADER_SIZE + 34 * len(h)
-    # header fields at their LAS 1.2 byte offsets, read independently of read_las
+    # LAS 1.4 public header block fields at their byte offsets, read independently of laspy
     assert raw[0:4] == b"LASF"
-    assert raw[24:26] == bytes([1, 2])  # version 1.2
+    assert raw[24:26] == bytes([1, 4])  # version 1.4
+    assert struct.unpack_from("<H", raw, 6)[0] == 0b1  # standard GPS time; WKT bit (4) clear: no CRS
+    assert raw[26:58].rstrip(b"\0") == b"flsight LOCAL ENU m, no CRS"
     assert struct.unpack_from("<HH", raw, 90) == (61, 2024)  # creation day of year, year
-    assert struct.unpack_from("<H", raw, 94)[0] == 227  # header size
-    assert struct.unpack_from("<I", raw, 96)[0] == 227  # offset to point data
-    assert struct.unpack_from("<I", raw, 100)[0] == 0  # no VLRs
-    assert raw[104] == 3 and struct.unpack_from("<H", raw, 105)[0] == 34  # point format, record length
-    assert struct.unpack_from("<I", raw, 107)[0] == len(h)
-    assert struct.unpack_from("<5I", raw, 111) == (len(h), 0, 0, 0, 0)
-    scale = struct.unpack_from("<3d", raw, 131)
+    assert struct.unpack_from("<H", raw, 94)[0] == 375  # LAS 1.4 header size
+    assert raw[104] == 7  # point format 7 ...
+    assert struct.unpack_from("<H", raw, 105)[0] == 36 + 8 + 8  # ... 36 bytes + depth f8 + ping_seq i8
+    assert struct.unpack_from("<I", raw, 107)[0] == 0  # legacy count: 0 for formats 6-10
+    assert struct.unpack_from("<Q", raw, 247)[0] == len(h)  # 64-bit point count
+    assert struct.unpack_from("<3d", raw, 131) == (0.001, 0.001, 0.001)
     offset = struct.unpack_from("<3d", raw, 155)
-    max_x, min_x, max_y, min_y, max_z, min_z = struct.unpack_from("<6d", raw, 179)
-    assert scale == (0.001, 0.001, 0.001)
-    assert offset == (np.floor(pts[:, 1].min()), np.floor(pts[:, 0].min()), np.floor(-pts[:, 2].max()))
-    assert min_x == pytest.approx(pts[:, 1].min(), abs=5e-4) and max_x == pytest.approx(
-        pts[:, 1].max(), abs=5e-4
-    )
-    assert min_y == pytest.approx(pts[:, 0].min(), abs=5e-4) and max_y == pytest.approx(
-        pts[:, 0].max(), abs=5e-4
-    )
-    assert min_z == pytest.approx(-pts[:, 2].max(), abs=5e-4) and max_z == pytest.approx(
-        -pts[:, 2].min(), abs=5e-4
-    )
-    assert hdr["system_identifier"] == "flsight seafloor_mapper" and hdr["header_size"] == 227
-    # points: east, north, up to the scale; height in intensity (mm); ping and time beside
-    header, rec, xyz = read_las(path)
-    np.testing.assert_allclose(xyz, np.column_stack([pts[:, 1], pts[:, 0], -pts[:, 2]]), atol=5e-4 + 1e-9)
-    np.testing.assert_array_equal(rec["intensity"], np.round(h * 1000))
-    np.testing.assert_array_equal(rec["point_source_id"], seq)
-    np.testing.assert_allclose(rec["gps_time"], stamps * 1e-9)
-    assert np.all(rec["return_flags"] == 0b001001)
-    rgb = np.column_stack([rec["red"], rec["green"], rec["blue"]])
+    assert offset == (np.floor(pts[:, 1].min()), np.floor(pts[:, 0].min()), np.floor(h.min()))
+    las = laspy.read(path)
+    assert las.header.parse_crs() is None
+    assert not any(isinstance(v, laspy.vlrs.known.WktCoordinateSystemVlr) for v in las.header.vlrs)
+    # points: local east, north and the height above the seafloor, to the 1 mm scale
+    xyz = np.column_stack([las.x, las.y, las.z])
+    np.testing.assert_allclose(xyz, np.column_stack([pts[:, 1], pts[:, 0], h]), atol=5e-4 + 1e-9)
+    np.testing.assert_array_equal(las.depth, pts[:, 2])
+    np.testing.assert_array_equal(las.ping_seq, seq)
+    np.testing.assert_array_equal(las.point_source_id, seq)
+    # 2023 is after the 2017 leap second: GPS = POSIX - 315964800 + 18 s; LAS stores GPS - 1e9
+    np.testing.assert_allclose(las.gps_time, stamps * 1e-9 - 315_964_800 + 18 - 1e9, rtol=0, atol=1e-6)
+    assert np.all(las.return_number == 1) and np.all(las.number_of_returns == 1)
+    rgb = np.column_stack([las.red, las.green, las.blue])
     np.testing.assert_array_equal(rgb, height_colours(h, h.min(), h.max()).astype(np.uint16) * 257)
 
 
@@ -103,16 +99,26 @@ def test_las_refuses_what_int32_counts_cannot_hold(tmp_path):
     with pytest.raises(ExportError, match="coarser scale_m") as info:
         export_las(tmp_path / "big.las", pts, np.zeros(2))
     assert isinstance(info.value, FlsightError)
-    hdr = export_las(tmp_path / "big.las", pts, np.zeros(2), scale_m=0.01)
-    assert hdr["scale"] == (0.01, 0.01, 0.01)
-    assert read_las(tmp_path / "big.las")[2][1, 1] == pytest.approx(3.0e6)
+    out = export_las(tmp_path / "big.las", pts, np.zeros(2), scale_m=0.01)
+    assert out.scale == (0.01, 0.01, 0.01)
+    assert laspy.read(tmp_path / "big.las").y[1] == pytest.approx(3.0e6)
+
+
+def test_las_bad_input_raises_a_typed_error(tmp_path):
+    pts, h, seq = cloud(10)
+    with pytest.raises(ExportError, match="stamps_ns must be"):
+        export_las(tmp_path / "x.las", pts, h, stamps_ns=np.zeros(3, np.int64))
+    with pytest.raises(ExportError, match="GPS epoch"):
+        export_las(tmp_path / "x.las", pts, h, stamps_ns=np.zeros(10, np.int64))  # 1970: not GPS time
+    with pytest.raises(ExportError, match="depths must be"):
+        export_las(tmp_path / "x.las", pts, h, depths=np.full(10, np.nan))
 
 
 def test_empty_clouds_are_valid_files(tmp_path):
     assert export_ply(tmp_path / "e.ply", np.empty((0, 3)), np.empty(0)) == 0
     assert read_ply(tmp_path / "e.ply").shape == (0,)
-    assert export_las(tmp_path / "e.las", np.empty((0, 3)), np.empty(0))["number_of_point_records"] == 0
-    assert read_las(tmp_path / "e.las")[2].shape == (0, 3)
+    assert export_las(tmp_path / "e.las", np.empty((0, 3)), np.empty(0)).n_points == 0
+    assert laspy.read(tmp_path / "e.las").header.point_count == 0
 
 
 def small_map():
