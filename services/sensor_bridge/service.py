@@ -27,16 +27,44 @@ from collections.abc import Iterator
 from typing import Any, Literal
 
 import zenoh
-from pydantic import Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from schemas.base import Message
 from schemas.health import Health
 
 from ..common.config import ServiceSettings
 from ..common.service import Fifo, Service, TypedPublisher
-from .sources import open_source
+from .sources import FixedMountSource, open_source
 
-__all__ = ["BridgeSettings", "BridgeService", "main"]
+__all__ = ["BridgeSettings", "BridgeService", "FixedMountSettings", "main"]
+
+
+class FixedMountSettings(BaseModel):
+    """A sonar on a fixed mount (a pole, a carriage): the mount's attitude and heading, and where given
+    its position and depth, declared here; the bridge publishes them at every frame
+    (sources.FixedMountSource)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    heading_deg: float = Field(ge=-360, le=360, description="Heading of the mount (deg from true north).")
+    pitch_deg: float = Field(0.0, ge=-90, le=90, description="Pitch of the mount (deg, nose up positive).")
+    roll_deg: float = Field(0.0, ge=-180, le=180, description="Roll of the mount (deg, starboard down).")
+    attitude_sigma_deg: float = Field(0.5, gt=0, le=45, description="1-σ of the declared attitude (deg).")
+    tilt_deg: float | None = Field(
+        None, ge=-90, le=90, description="Sonar tilt below the mount (deg, down positive); None: the file's."
+    )
+    latitude_deg: float | None = Field(
+        None, ge=-90, le=90, description="Fixed position (WGS 84); None: the file's."
+    )
+    longitude_deg: float | None = Field(None, ge=-180, le=180, description="Fixed position (WGS 84).")
+    position_sigma_m: float = Field(1.0, gt=0, description="1-σ of the fixed position per axis (m).")
+    depth_m: float | None = Field(None, ge=-10, le=11000, description="Fixed depth (m); None: the file's.")
+
+    @model_validator(mode="after")
+    def _position(self) -> FixedMountSettings:
+        if (self.latitude_deg is None) != (self.longitude_deg is None):
+            raise ValueError("give both latitude_deg and longitude_deg, or neither")
+        return self
 
 
 class BridgeSettings(ServiceSettings):
@@ -83,6 +111,11 @@ class BridgeSettings(ServiceSettings):
     exit_when_done: bool = Field(
         False, description="Stop the process when the source is exhausted (flsight replay); else stay idle."
     )
+    fixed_mount: FixedMountSettings | None = Field(
+        None,
+        description="The sonar is on a fixed mount (a pole, a carriage): publish this attitude (and "
+        "position, depth, a zero velocity where given) at every frame instead of the source's.",
+    )
 
     @field_validator("seq_base")
     @classmethod
@@ -113,6 +146,8 @@ class BridgeService(Service):
 
     def setup(self) -> None:
         self.source = open_source(self.settings)
+        if self.settings.fixed_mount is not None:
+            self.source = FixedMountSource(self.source, self.settings.fixed_mount)
         for topic in self.source.topics:
             # sonar frames may be dropped under congestion when paced to the wall clock (a live sensor
             # does not wait); a lockstep or asap run must lose nothing, so every topic blocks there

@@ -19,12 +19,20 @@ from schemas.base import Message
 from schemas.codec import decode_any
 from schemas.errors import ConfigError
 from schemas.keys import SCHEMA_OF
-from schemas.nav import Altitude, Attitude, Depth, DvlVelocity
+from schemas.nav import Altitude, Attitude, Depth, DvlVelocity, GroundVelocity, PositionFix
 from schemas.sonar import SonarFrame
 
 from ..common.geometry import janus_beam_directions
 
-__all__ = ["SimSource", "FileSource", "McapSource", "MergedSource", "open_source", "SENSOR_TOPICS"]
+__all__ = [
+    "SimSource",
+    "FileSource",
+    "McapSource",
+    "MergedSource",
+    "FixedMountSource",
+    "open_source",
+    "SENSOR_TOPICS",
+]
 
 # what the simulated vehicle carries: a sonar, a DVL, an MRU, an altimeter and a depth sensor
 SIM_TOPICS = ("sonar/frame", "nav/dvl", "nav/attitude", "nav/altitude", "nav/depth")
@@ -167,12 +175,13 @@ class FileSource:
         from .readers.records import DvlRecord, NavRecord, SonarRecord
 
         seq = _Seq()
+        last: dict[str, int] = {}  # newest stamp per navigation topic: each topic's stamps increase
         src = f"sensor_bridge/file:{_source_name(self.path.name)}"
         for rec in self._open(self.path):
             if isinstance(rec, SonarRecord):
                 yield "sonar/frame", sonar_frame_from_record(rec, src, seq("sonar"))
             elif isinstance(rec, NavRecord):
-                yield from _nav_messages(rec, src, seq)
+                yield from _nav_messages(rec, src, seq, last)
             elif isinstance(rec, DvlRecord):
                 if math.isfinite(rec.depth_m):  # the transducer's own pressure depth, before the velocity
                     yield (
@@ -206,28 +215,191 @@ def sonar_frame_from_record(rec: Any, source: str, seq: int) -> SonarFrame:
     )
 
 
-def _nav_messages(rec: Any, source: str, seq: _Seq) -> Iterator[tuple[str, Message]]:
-    if None not in (rec.roll, rec.pitch, rec.yaw):
+# The 1-σ flsight assumes for the navigation a recording carries, which names no instrument (an ARIS
+# header's "platform velocity from AUV integration", "from auxiliary GPS sensor"): assumptions, not data
+# sheets. Horizontal speed: 0.05 m/s per axis, five times the 0.01 m/s assumed for a DVL's own bottom
+# track (dvl_from_record), as the file's speed is a vehicle's integrated estimate along its heading and
+# drops any sideslip. Vertical: the file carries none; the 0 published has 1 m/s, so that depth comes
+# from the depth sensor. Position: 5 m per axis, the order of a standalone GNSS fix.
+RECORDING_SPEED_SIGMA_MPS = 0.05
+RECORDING_VERTICAL_SIGMA_MPS = 1.0
+RECORDING_POSITION_SIGMA_M = 5.0
+
+
+def _fresh(last: dict[str, int], topic: str, stamp_ns: int) -> bool:
+    """True (and remembered) when ``stamp_ns`` is newer than the topic's last: per topic, stamps increase."""
+    if stamp_ns <= last.get(topic, -1):
+        return False
+    last[topic] = stamp_ns
+    return True
+
+
+def recording_ground_velocity(speed_mps: float, course_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """A recording's horizontal speed along a course as a velocity over ground in the earth frame (NED,
+    m/s) and its covariance: ``[V cos c, V sin c, 0]``. Earth, not body: the speed is horizontal, and the
+    body's x axis is not when the vehicle pitches (``[V, 0, 0]`` in the body would sink or climb it)."""
+    v = np.array([speed_mps * math.cos(course_rad), speed_mps * math.sin(course_rad), 0.0])
+    h, z = RECORDING_SPEED_SIGMA_MPS**2, RECORDING_VERTICAL_SIGMA_MPS**2
+    return v, np.diag([h, h, z])
+
+
+def _nav_messages(
+    rec: Any, source: str, seq: _Seq, last: dict[str, int] | None = None
+) -> Iterator[tuple[str, Message]]:
+    """A reader's navigation record as bus messages: the vehicle's attitude (never a sonar head's unless
+    the reader derived the vehicle's from it), depth, altitude, velocity over ground, a position fix.
+    ``last`` (newest stamp per topic) drops a message not newer than its topic's last."""
+    last = {} if last is None else last
+    attitude = rec.vehicle_attitude() if hasattr(rec, "vehicle_attitude") else None
+    if (
+        attitude is not None
+        and abs(attitude[1]) <= math.pi / 2
+        and _fresh(last, "nav/attitude", rec.stamp_ns)
+    ):
+        rates = getattr(rec, "rates_body_radps", None)
         yield (
             "nav/attitude",
             Attitude.build(
                 rec.stamp_ns,
                 seq("att"),
                 source,
-                roll_rad=float(rec.roll),
-                pitch_rad=float(rec.pitch),
-                yaw_rad=float(rec.yaw),
+                roll_rad=float(math.remainder(attitude[0], 2 * math.pi)),
+                pitch_rad=float(attitude[1]),
+                yaw_rad=float(attitude[2]),
+                rates_body_radps=None if rates is None else np.asarray(rates, float),
             ),
         )
-    if rec.depth_m is not None:
+    if (
+        rec.depth_m is not None
+        and -10.0 <= rec.depth_m <= 11000.0
+        and _fresh(last, "nav/depth", rec.stamp_ns)
+    ):
         yield "nav/depth", Depth.build(rec.stamp_ns, seq("depth"), source, depth_m=float(rec.depth_m))
-    if rec.altitude_m is not None:
+    if (
+        rec.altitude_m is not None
+        and 0.0 <= rec.altitude_m <= 1000.0
+        and _fresh(last, "nav/altitude", rec.stamp_ns)
+    ):
         yield (
             "nav/altitude",
             Altitude.build(
                 rec.stamp_ns, seq("alt"), source, altitude_m=float(rec.altitude_m), sensor="altimeter"
             ),
         )
+    speed, course = getattr(rec, "speed_mps", None), getattr(rec, "course_rad", None)
+    if speed is not None and course is not None and _fresh(last, "nav/velocity", rec.stamp_ns):
+        v, cov = recording_ground_velocity(float(speed), float(course))
+        yield (
+            "nav/velocity",
+            GroundVelocity.build(
+                rec.stamp_ns,
+                seq("vel"),
+                source,
+                velocity_mps=v,
+                velocity_frame="earth",
+                velocity_covariance=cov,
+                sensor="recording",
+            ),
+        )
+    lat, lon = getattr(rec, "latitude_deg", None), getattr(rec, "longitude_deg", None)
+    if lat is not None and lon is not None:
+        stamp = rec.position_stamp_ns if rec.position_stamp_ns is not None else rec.stamp_ns
+        if _fresh(last, "nav/position", stamp):
+            yield (
+                "nav/position",
+                PositionFix.build(
+                    stamp,
+                    seq("pos"),
+                    source,
+                    latitude_deg=float(lat),
+                    longitude_deg=float(lon),
+                    horizontal_sigma_m=RECORDING_POSITION_SIGMA_M,
+                    sensor="recording",
+                ),
+            )
+
+
+class FixedMountSource:
+    """A source whose sonar sits on a fixed mount (a pole, a carriage): the mount's attitude, heading and,
+    where given, position and depth come from ``mount`` (service.FixedMountSettings), not the file.
+
+    Before each sonar frame, at its stamp: an Attitude of the mount; with a fixed position a PositionFix
+    and a zero GroundVelocity (earth frame, the mount does not move); with a fixed depth a Depth. The
+    inner source's messages on those topics are dropped (its attitude is no longer the vehicle's: the
+    mount's is declared). ``mount.tilt_deg``, where given, replaces every frame's tilt (positive down).
+    """
+
+    # 1-σ of the zero velocity of a fixed mount (m/s): it does not move, up to a pole's sway
+    STILL_SIGMA_MPS = 0.01
+
+    def __init__(self, inner: Any, mount: Any) -> None:
+        self.inner = inner
+        self.mount = mount
+        self.fixed_position = mount.latitude_deg is not None and mount.longitude_deg is not None
+        self.topics = tuple(dict.fromkeys((*inner.topics, "nav/attitude", "nav/velocity", "nav/position")))
+
+    def messages(self) -> Iterator[tuple[str, Message]]:
+        m = self.mount
+        replaced = {"nav/attitude"}
+        if self.fixed_position:
+            replaced |= {"nav/position", "nav/velocity"}
+        if m.depth_m is not None:
+            replaced.add("nav/depth")
+        seq = _Seq()
+        src = "sensor_bridge/fixed_mount"
+        sigma = math.radians(m.attitude_sigma_deg)
+        tilt = None if m.tilt_deg is None else math.radians(m.tilt_deg)
+        last = -1
+        for topic, msg in self.inner.messages():
+            if topic in replaced:
+                continue
+            if topic == "sonar/frame":
+                stamp = msg.header.stamp_ns
+                if stamp > last:
+                    last = stamp
+                    yield (
+                        "nav/attitude",
+                        Attitude.build(
+                            stamp,
+                            seq("att"),
+                            src,
+                            roll_rad=math.radians(m.roll_deg),
+                            pitch_rad=math.radians(m.pitch_deg),
+                            yaw_rad=math.remainder(math.radians(m.heading_deg), 2 * math.pi),
+                            rates_body_radps=np.zeros(3),
+                            sigma_rad=np.full(3, sigma),
+                        ),
+                    )
+                    if m.depth_m is not None:
+                        yield "nav/depth", Depth.build(stamp, seq("depth"), src, depth_m=float(m.depth_m))
+                    if self.fixed_position:
+                        yield (
+                            "nav/position",
+                            PositionFix.build(
+                                stamp,
+                                seq("pos"),
+                                src,
+                                latitude_deg=float(m.latitude_deg),
+                                longitude_deg=float(m.longitude_deg),
+                                horizontal_sigma_m=float(m.position_sigma_m),
+                                sensor="gnss",
+                            ),
+                        )
+                        yield (
+                            "nav/velocity",
+                            GroundVelocity.build(
+                                stamp,
+                                seq("vel"),
+                                src,
+                                velocity_mps=np.zeros(3),
+                                velocity_frame="earth",
+                                velocity_covariance=np.eye(3) * self.STILL_SIGMA_MPS**2,
+                                sensor="ins",
+                            ),
+                        )
+                if tilt is not None:
+                    msg = msg.model_copy(update={"tilt_rad": tilt})
+            yield topic, msg
 
 
 def dvl_from_record(rec: Any, source: str, seq: int) -> DvlVelocity:

@@ -115,17 +115,29 @@ def test_aris_3000_telephoto_falls_back_to_a_uniform_fan():
 
 
 def test_aris_negative_header_tilt_means_looking_down(sample_aris, tmp_path):
-    """ARIS SonarTilt -2.25 deg (negative = down) becomes flsight tilt +2.25 deg (positive = down)."""
+    """ARIS SonarTilt -2.25 deg (negative = down) becomes flsight tilt +2.25 deg (positive = down).
+
+    Unset is decided per file: in a file whose SonarTilt is set, a frame's 0.0 is a level sonar and a
+    NaN is that frame's gap; a file with 0.0 in every frame reports no tilt."""
     f0 = _sonar(read_aris(sample_aris))[0]
     assert f0.tilt_rad == pytest.approx(np.deg2rad(2.246862), abs=1e-6)
     data = bytearray(sample_aris.read_bytes())
     struct.pack_into("<f", data, FILE_HEADER + 248, 5.0)  # frame 0 looking 5 deg up
-    struct.pack_into("<f", data, FILE_HEADER + FRAME_BYTES + 248, 0.0)  # frame 1: no tilt reported
+    struct.pack_into("<f", data, FILE_HEADER + FRAME_BYTES + 248, 0.0)  # frame 1: level
+    struct.pack_into("<f", data, FILE_HEADER + 2 * FRAME_BYTES + 248, float("nan"))  # frame 2: none
     copy = tmp_path / "tilted.aris"
     copy.write_bytes(bytes(data))
     frames = _sonar(read_aris(copy))
     assert frames[0].tilt_rad == pytest.approx(np.deg2rad(-5.0))
-    assert frames[1].tilt_rad is None
+    assert frames[1].tilt_rad == 0.0
+    assert frames[2].tilt_rad is None
+    assert frames[3].tilt_rad == pytest.approx(np.deg2rad(2.246862), abs=1e-6)
+    for k in range(6):
+        struct.pack_into("<f", data, FILE_HEADER + k * FRAME_BYTES + 248, 0.0)
+    copy.write_bytes(bytes(data))
+    # no tilt anywhere: the compass (the head's attitude) stands in for the body, so the tilt is 0
+    assert {f.extra["tilt_source"] for f in _sonar(read_aris(copy))} == {"compass_is_body"}
+    assert all(f.tilt_rad == 0.0 for f in _sonar(read_aris(copy)))
 
 
 def test_compass_attitude_becomes_navigation_records(sample_aris):

@@ -86,12 +86,27 @@ class SonarRecord:
 
 @dataclass(frozen=True, eq=False)
 class NavRecord:
-    """Attitude / depth / altitude reported by an instrument at ``stamp_ns`` (UTC ns).
+    """Attitude / depth / altitude (and what else the instrument carries) reported at ``stamp_ns`` (UTC ns).
 
     ``roll``, ``pitch``, ``yaw``: rad, ZYX convention of ``DESIGN.md`` as far as the instrument's own
     convention maps onto it (each reader says how); ``depth_m``: below the surface (m, positive down);
     ``altitude_m``: above the seafloor (m). Any field is ``None`` when the instrument did not provide a
     valid value. ``source``: which instrument/field group produced it, e.g. ``'aris.compass'``.
+
+    Optional, ``None`` where the instrument has none:
+
+    * ``attitude_frame``: whose attitude ``roll``/``pitch``/``yaw`` are: ``'body'``, the vehicle's, or
+      ``'sonar'``, the sonar head's own (a compass in the head, so its tilt on the vehicle is included).
+    * ``body_attitude``: ``(roll, pitch, yaw)`` rad of the vehicle body the reader derived from a
+      ``'sonar'`` attitude (the head's attitude with the frame's mount removed) where it stands in for
+      the vehicle's; ``None`` where the vehicle's attitude comes from elsewhere. A bridge publishes a
+      record's attitude as the vehicle's only when ``attitude_frame == 'body'`` or ``body_attitude`` is set.
+    * ``rates_body_radps``: body angular velocity ``[p, q, r]`` (rad/s, FRD).
+    * ``speed_mps`` / ``course_rad``: horizontal speed over the ground (m/s) and the direction it points
+      (rad from north, clockwise), e.g. a vehicle's speed along its heading.
+    * ``latitude_deg`` / ``longitude_deg`` (WGS 84) with ``position_stamp_ns``: a position fix and the
+      time it was taken (UTC ns; it may precede ``stamp_ns``). Set only on the record where a new fix
+      appears, so a fix repeated by the instrument is reported once.
     """
 
     stamp_ns: int
@@ -101,6 +116,22 @@ class NavRecord:
     depth_m: float | None
     altitude_m: float | None
     source: str
+    attitude_frame: Literal["body", "sonar"] = "body"
+    body_attitude: tuple[float, float, float] | None = None
+    rates_body_radps: tuple[float, float, float] | None = None
+    speed_mps: float | None = None
+    course_rad: float | None = None
+    latitude_deg: float | None = None
+    longitude_deg: float | None = None
+    position_stamp_ns: int | None = None
+
+    def vehicle_attitude(self) -> tuple[float, float, float] | None:
+        """``(roll, pitch, yaw)`` of the vehicle body this record gives (rad), or ``None``."""
+        if self.attitude_frame == "body":
+            if None in (self.roll, self.pitch, self.yaw):
+                return None
+            return (float(self.roll), float(self.pitch), float(self.yaw))  # type: ignore[arg-type]
+        return self.body_attitude
 
 
 @dataclass(frozen=True, eq=False)
