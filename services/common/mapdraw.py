@@ -2,6 +2,11 @@
 
 One drawing for everyone who shows the map: the mapper's PNG export (``flsight map export``), the demo's
 report and the topside monitor's live map. Heights are metres above the local seafloor; positions NED.
+Given the map frame's geodetic origin (:class:`~services.common.geodesy.GeoOrigin`) the drawing adds a
+latitude / longitude graticule: meridians and parallels at a round spacing (seconds of arc down to
+0.01", minutes, degrees) chosen from the map's extent, each traced through the origin's own conversion
+(so a meridian is as straight or as curved as it really is on the map), labelled in degrees, minutes and
+seconds.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import numpy as np
 
 from schemas.errors import FlsightError
 
+from .geodesy import GeoOrigin
 from .heightgrid import block_reduce
 
 __all__ = [
@@ -25,9 +31,17 @@ __all__ = [
     "height_colours",
     "draw_height_map",
     "encode_png",
+    "graticule_step_arcsec",
+    "format_dms",
 ]
 
 _EMPTY_BGR = (220, 220, 220)
+GRATICULE_BGR = (255, 255, 255)  # 1 px lines: white is on no viridis colour and no empty cell
+# graticule spacings (seconds of arc): 1-2-5 below a second, then the round steps of a sexagesimal scale
+_GRATICULE_STEPS_ARCSEC = (
+    0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 15, 30,
+    60, 120, 300, 600, 900, 1800, 3600, 7200, 18000, 36000,
+)  # fmt: skip
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
@@ -69,7 +83,8 @@ class MapMarker:
 class RenderedMap:
     """The picture :func:`render_height_map_png` wrote: ``image`` (BGR uint8), ``map_box`` and
     ``colorbar_box`` ``(x0, y0, x1, y1)`` pixels (exclusive ends), the value limits ``vmin``, ``vmax`` (m),
-    and ``north_axis`` (``up`` or ``right``); :meth:`pixel` maps NED to pixels."""
+    and ``north_axis`` (``up`` or ``right``); :meth:`pixel` maps NED to pixels. ``graticule``: the lines
+    drawn, ``("lat" | "lon", degrees)`` each (empty without an origin)."""
 
     image: np.ndarray
     map_box: tuple[int, int, int, int]
@@ -78,6 +93,7 @@ class RenderedMap:
     vmin: float
     vmax: float
     north_axis: str
+    graticule: tuple[tuple[str, float], ...] = ()
 
     def pixel(self, north_m, east_m) -> tuple[np.ndarray, np.ndarray]:
         """Pixel ``(x, y)`` (float) of NED positions on the map."""
@@ -127,6 +143,96 @@ def _vertical_text(img, s: str, centre, scale=0.5) -> None:
     img[y : y + ph, x : x + pw] = np.minimum(img[y : y + ph, x : x + pw], patch)
 
 
+def graticule_step_arcsec(span_deg: float, max_lines: int = 4) -> float:
+    """The smallest round spacing (seconds of arc) that puts at most ``max_lines`` lines across a span
+    of ``span_deg`` degrees (the largest spacing listed for a wider span)."""
+    span_s = abs(float(span_deg)) * 3600.0
+    for step in _GRATICULE_STEPS_ARCSEC:
+        if span_s / step <= max_lines:
+            return float(step)
+    return float(_GRATICULE_STEPS_ARCSEC[-1])
+
+
+def format_dms(value_deg: float, step_arcsec: float, positive: str, negative: str) -> tuple[str, str]:
+    """``(degrees, rest)`` of an angle for a label: ``("59", "54'30.5\\"N")``, rounded to the decimals
+    that ``step_arcsec`` needs; minutes and seconds dropped where the spacing is whole degrees or
+    minutes. Two parts because OpenCV's fonts have no degree sign (the drawing puts a ring between)."""
+    decimals = max(0, math.ceil(-math.log10(step_arcsec) - 1e-9)) if step_arcsec < 1 else 0
+    total = round(abs(value_deg) * 3600.0, decimals)
+    deg, rem = divmod(total, 3600.0)
+    minutes, seconds = divmod(rem, 60.0)
+    hemi = positive if value_deg >= 0 else negative
+    if step_arcsec >= 3600 and rem < 1e-6:
+        return f"{int(deg)}", hemi
+    if step_arcsec >= 60 and seconds < 1e-6:
+        return f"{int(deg)}", f"{int(minutes):02d}'{hemi}"
+    width = 3 + decimals if decimals else 2
+    return f"{int(deg)}", f"{int(minutes):02d}'{seconds:0{width}.{decimals}f}\"{hemi}"
+
+
+def _degree_label(img, parts: tuple[str, str], org, box, taken: list) -> None:
+    """A white-boxed ``deg° rest`` label with its lower left near ``org``, kept inside ``box``; skipped
+    where it would cover a label already in ``taken`` (the rectangles drawn so far, appended to)."""
+    scale, thick = 0.4, 1
+    (w1, h1), _ = cv2.getTextSize(parts[0], _FONT, scale, thick)
+    (w2, _), _ = cv2.getTextSize(parts[1], _FONT, scale, thick)
+    ring = 5
+    w, h = w1 + ring + w2, h1
+    bx0, by0, bx1, by1 = box
+    x = int(min(max(org[0], bx0 + 2), bx1 - w - 4))
+    y = int(min(max(org[1], by0 + h + 3), by1 - 4))
+    rect = (x - 2, y - h - 3, x + w + 2, y + 3)
+    if any(rect[0] <= r[2] and r[0] <= rect[2] and rect[1] <= r[3] and r[1] <= rect[3] for r in taken):
+        return
+    taken.append(rect)
+    cv2.rectangle(img, (x - 2, y - h - 3), (x + w + 2, y + 3), (255, 255, 255), -1)
+    cv2.rectangle(img, (x - 2, y - h - 3), (x + w + 2, y + 3), (120, 120, 120), 1)
+    cv2.putText(img, parts[0], (x, y), _FONT, scale, (20, 20, 20), thick, cv2.LINE_AA)
+    cv2.circle(img, (x + w1 + 2, y - h + 2), 2, (20, 20, 20), 1, cv2.LINE_AA)
+    cv2.putText(img, parts[1], (x + w1 + ring, y), _FONT, scale, (20, 20, 20), thick, cv2.LINE_AA)
+
+
+def _draw_graticule(
+    img, out: RenderedMap, origin: GeoOrigin, max_lines: int
+) -> tuple[tuple[str, float], ...]:
+    """Meridians and parallels over the map box (lines first, labels after, so no line crosses a label)."""
+    n0, n1, e0, e1 = out.extent
+    x0, y0, x1, y1 = out.map_box
+    # the extent's lat/lon range from a lattice over it (a meridian may bow between the corners)
+    gn, ge = np.meshgrid(np.linspace(n0, n1, 9), np.linspace(e0, e1, 9))
+    lat, lon = origin.to_geodetic(gn.ravel(), ge.ravel())
+    lat_lo, lat_hi, lon_lo, lon_hi = lat.min(), lat.max(), lon.min(), lon.max()
+    steps = {
+        "lat": graticule_step_arcsec(lat_hi - lat_lo, max_lines),
+        "lon": graticule_step_arcsec(lon_hi - lon_lo, max_lines),
+    }
+    roi = img[y0:y1, x0:x1]
+    drawn: list[tuple[str, float]] = []
+    labels = []
+    for kind, lo, hi in (("lon", lon_lo, lon_hi), ("lat", lat_lo, lat_hi)):
+        step = steps[kind] / 3600.0
+        k0, k1 = math.ceil(lo / step - 1e-9), math.floor(hi / step + 1e-9)
+        for k in range(k0, k1 + 1):
+            value = k * step
+            t = np.linspace(lat_lo, lat_hi, 65) if kind == "lon" else np.linspace(lon_lo, lon_hi, 65)
+            along = np.full_like(t, value)
+            north, east = origin.to_local(t, along) if kind == "lon" else origin.to_local(along, t)
+            px, py = out.pixel(north, east)
+            inside = (px >= x0) & (px < x1) & (py >= y0) & (py < y1)
+            if not inside.any():
+                continue
+            pts = np.round(np.column_stack([px - x0, py - y0])).astype(np.int32).reshape(-1, 1, 2)
+            cv2.polylines(roi, [pts], False, GRATICULE_BGR, 1, cv2.LINE_8)
+            drawn.append((kind, value))
+            end = np.nonzero(inside)[0][-1]  # the northern end of a meridian, the eastern of a parallel
+            text = format_dms(value, steps[kind], *(("E", "W") if kind == "lon" else ("N", "S")))
+            labels.append((text, (px[end] + 4, py[end] + 14)))
+    taken: list = []
+    for text, org in labels:
+        _degree_label(img, text, org, out.map_box, taken)
+    return tuple(drawn)
+
+
 def draw_height_map(
     grid,
     extent,
@@ -140,6 +246,8 @@ def draw_height_map(
     north_axis: str = "up",
     max_size_px: int = 800,
     colorbar_label: str = "height above seafloor (m)",
+    origin: GeoOrigin | None = None,
+    graticule_max_lines: int = 4,
 ) -> RenderedMap:
     """Draw the height grid as a picture with axes in metres and a labelled colour bar; returns the picture.
 
@@ -150,7 +258,10 @@ def draw_height_map(
     labelled crosses. ``vmin``/``vmax`` (m) fix the colour scale (default: the grid's range).
     ``north_axis``: ``up`` (north up, east right) or ``right`` (north right, east **down**, still as seen
     from above: suits a long track). The map keeps square cells and its longer side is ``max_size_px``;
-    shrunk maps show each block's maximum. Raises :class:`MapDrawError` on bad shapes or options.
+    shrunk maps show each block's maximum. ``origin``: the geodetic position of the NED frame's (0, 0);
+    given, a latitude / longitude graticule is drawn (white 1 px lines, at most ``graticule_max_lines``
+    of each kind, labelled at the northern end of each meridian and the eastern end of each parallel).
+    Raises :class:`MapDrawError` on bad shapes or options.
     """
     values = np.asarray(grid, dtype=np.float64)
     if values.ndim != 2 or values.size == 0:
@@ -210,7 +321,12 @@ def draw_height_map(
     if title:
         _text(img, title, (width / 2, 28), scale=0.6, anchor="centre")
 
-    # overlays
+    # overlays: the graticule under the track and the markers
+    graticule: tuple[tuple[str, float], ...] = ()
+    if origin is not None:
+        if not isinstance(origin, GeoOrigin):
+            raise MapDrawError(f"origin must be a GeoOrigin, got {origin!r}")
+        graticule = _draw_graticule(img, out, origin, max(1, int(graticule_max_lines)))
     if track_ne is not None:
         tr = np.asarray(track_ne, dtype=np.float64).reshape(-1, 2)
         xs, ys = out.pixel(tr[:, 0], tr[:, 1])
@@ -259,6 +375,7 @@ def draw_height_map(
         vmin=lo,
         vmax=hi,
         north_axis=north_axis,
+        graticule=graticule,
     )
     return out
 
