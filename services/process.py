@@ -129,9 +129,8 @@ def plan_dives(scans: list[FileScan], nav: list[FileScan], out: Path, one_dive: 
     every dive as its navigation."""
     sonar = [s for s in scans if s.frames > 0]
     nav_only = [s for s in scans if s.frames == 0] + list(nav)
-    if not sonar:
-        names = ", ".join(str(s.path) for s in scans)
-        raise ConfigError(f"no sonar frame in {names}: flsight process needs a sonar recording")
+    if not sonar:  # navigation alone: its report says what navigation made of it, and that no map can be
+        return [Dive(nav_only[0].path.stem, nav_only, out)]
     if one_dive or len(sonar) == 1:
         return [Dive(sonar[0].path.stem, sonar + nav_only, out)]
     stems = Counter(s.path.stem for s in sonar)
@@ -211,6 +210,8 @@ def _services_figures(run: StackRun) -> dict[str, Any]:
 
 def _why_no_map(summary: dict[str, Any]) -> str:
     """The mapper's own reasons, biggest first, for a run that mapped nothing."""
+    if not summary["frames"]:
+        return "no sonar frame in these files (navigation only)"
     m = summary["services"].get("seafloor_mapper") or {}
     rejected = {k: v for k, v in (m.get("rejected") or {}).items() if v}
     nav = summary["navigation"].get("invalid_by_reason") or {}

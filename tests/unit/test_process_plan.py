@@ -31,9 +31,9 @@ def test_each_sonar_file_is_a_dive_and_navigation_files_join_every_dive(tmp_path
     assert [d.name for d in same] == ["d-0", "d-1"]  # two files of one name keep two folders
 
 
-def test_no_sonar_frame_anywhere_is_refused():
-    with pytest.raises(ConfigError, match="no sonar frame in dive.pd0"):
-        plan_dives([_scan("dive.pd0", 0, nav=3)], [], Path("out"), one_dive=False)
+def test_navigation_alone_is_one_dive_without_a_map():
+    dives = plan_dives([_scan("dive.pd0", 0, nav=3), _scan("b.pd0", 0, nav=1)], [], Path("out"), False)
+    assert len(dives) == 1 and dives[0].frames == 0 and len(dives[0].files) == 2
 
 
 def test_settings_go_to_the_service_they_name():
