@@ -497,11 +497,12 @@ def cell_height_sigma(points_ned, heights, line_ids, extent, cell_size) -> np.nd
     cell, ids, h = r[inside] * cols + q[inside], ids[inside], h[inside]
     sigma = np.full(rows * cols, np.nan)
     if cell.size:
-        # one estimate per (cell, line): the line's highest point in the cell
-        pair, inv = np.unique(np.column_stack([cell, ids]), axis=0, return_inverse=True)
-        est = np.full(pair.shape[0], -np.inf)
-        np.maximum.at(est, inv.ravel(), h)
-        which = pair[:, 0]
+        # one estimate per (cell, line): the line's highest point in the cell (sorted runs, reduceat)
+        order = np.lexsort((ids, cell))
+        cell, ids, h = cell[order], ids[order], h[order]
+        starts = np.flatnonzero(np.r_[True, (cell[1:] != cell[:-1]) | (ids[1:] != ids[:-1])])
+        est = np.maximum.reduceat(h, starts)
+        which = cell[starts]
         n = np.bincount(which, minlength=rows * cols)
         s1 = np.bincount(which, est, minlength=rows * cols)
         mean = np.divide(s1, n, out=np.zeros_like(s1), where=n > 0)

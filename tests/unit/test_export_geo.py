@@ -351,3 +351,17 @@ def test_png_graticule_lines_lie_at_their_longitudes_and_latitudes(tmp_path):
     assert plain.graticule == ()
     px0, py0, px1, py1 = plain.map_box
     assert not (plain.image[py0:py1, px0:px1] == 255).all(axis=2).any()
+
+
+def test_png_graticule_turns_with_the_map(tmp_path):
+    rng = np.random.default_rng(2)
+    values = rng.uniform(0.0, 0.5, (400, 600))
+    extent = [-100.0, 100.0, -150.0, 150.0]
+    out = render_height_map_png(tmp_path / "r.png", values, extent, 0.5, origin=OSLO, north_axis="right")
+    # north to the right, east down (RenderedMap.pixel, tested in test_export.py): the meridian through
+    # the origin runs across the picture, the parallel through it down the picture
+    for lat in (59.9 - 1 / 3600, 59.9 + 1 / 3600):
+        assert white(out.image, *out.pixel(*local_by_geodesic(OSLO, lat, 10.7)))
+    for lon in (10.7 - 2 / 3600, 10.7 + 2 / 3600):
+        assert white(out.image, *out.pixel(*local_by_geodesic(OSLO, 59.9, lon)))
+    assert not white(out.image, *out.pixel(*local_by_geodesic(OSLO, 59.9 + 1 / 3600, 10.7 + 2.5 / 3600)))
