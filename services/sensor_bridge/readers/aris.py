@@ -42,9 +42,10 @@ second, metres, metres per second):
   the head is disturbed by the vehicle; the platform's heading is its navigation's).
 * **The frame's tilt** (``SonarRecord.tilt_rad``, positive down) is, first, the rotator's ``SonarTilt``
   ("X2 tilt output", negative looks down); else, with the platform attitude, the mount tilt the compass
-  shows against it: per frame ``R_body_sonar = R_world_bodyᵀ · R_world_head`` (the head's heading set to the
-  platform's, as the mount is not panned), tilt = minus its pitch, one value per file (the median: the
-  mount is rigid, the compass noisy); else, with the compass as the vehicle, 0 (the head is the body, its
+  shows against it: per frame ``R_body_sonar = R_world_bodyᵀ · R_world_head``, tilt = minus its pitch
+  (a magnetic heading offset of the compass enters only times the vehicle's pitch or roll), one value
+  per file (the median: the mount is rigid, the compass noisy); else, with the compass as the vehicle,
+  0 (the head is the body, its
   tilt is in the attitude); else unknown (``None``). ``extra['tilt_source']`` says which.
 * **Platform rates** ``PitchRate``/``RollRate``/``HeadingRate`` are Euler-angle rates; with the platform
   attitude they become body rates (geometry.euler_rates_to_body_rates).
@@ -342,10 +343,14 @@ def scan_aris_navigation(path) -> ArisNavigationScan:
         source = None
     tilt = None
     if source == "platform" and "CompassPitch" in present:
-        a = {n: np.deg2rad(arrays[n]) for n in ("Roll", "Pitch", "Heading", "CompassPitch", "CompassRoll")}
+        names = ("Roll", "Pitch", "Heading", "CompassPitch", "CompassRoll", "CompassHeading")
+        a = {n: np.deg2rad(arrays[n]) for n in names}
         R_world_body = rotation_zyx(a["Roll"], a["Pitch"], a["Heading"])
         compass_roll = a["CompassRoll"] if "CompassRoll" in present else np.zeros_like(a["Roll"])
-        R_world_head = rotation_zyx(compass_roll, a["CompassPitch"], a["Heading"])  # the platform's heading
+        # the head's own heading where it has one: a constant magnetic offset then enters only multiplied
+        # by the vehicle's pitch and roll (second order); the platform's where it has none
+        head_yaw = a["CompassHeading"] if "CompassHeading" in present else a["Heading"]
+        R_world_head = rotation_zyx(compass_roll, a["CompassPitch"], head_yaw)
         _, mount_pitch, _ = euler_zyx(np.swapaxes(R_world_body, -1, -2) @ R_world_head)
         good = np.isfinite(mount_pitch)
         if good.any():
