@@ -207,8 +207,11 @@ def aris_scenario(scenario: Scenario | str | Path, realism: RealismSpec | str | 
 
 
 def _held(t_ping: np.ndarray, t_sample: np.ndarray, latency_s: float) -> np.ndarray:
-    """Index of the newest sample delivered by each ping (-1: none yet)."""
-    return np.searchsorted(t_sample + latency_s, t_ping, side="right") - 1
+    """Index of the newest sample delivered by each ping (-1: none yet), in integer nanoseconds as the
+    simulator's event stream orders them (a sample delivered at the ping's stamp comes before it)."""
+    delivered = np.round(t_sample * 1e9).astype(np.int64) + int(round(latency_s * 1e9))
+    ping = np.round(np.asarray(t_ping) * 1e9).astype(np.int64)
+    return np.searchsorted(delivered, ping, side="right") - 1
 
 
 def _sampled(values: np.ndarray, t_ping, t_sample, latency_s, how: str, angle: bool = False) -> np.ndarray:
