@@ -172,23 +172,37 @@ class FileSource:
         self._open = open_reader
 
     def messages(self) -> Iterator[tuple[str, Message]]:
+        """The file's records as messages. A frame's own navigation (a reader yields it after the frame,
+        at the frame's stamp) is published before the frame, as the simulator orders a tie, so that a
+        ping's navigation is there when the ping arrives. A reader's error comes after every message
+        before it, the held frame included."""
         from .readers.records import DvlRecord, NavRecord, SonarRecord
 
         seq = _Seq()
         last: dict[str, int] = {}  # newest stamp per navigation topic: each topic's stamps increase
         src = f"sensor_bridge/file:{_source_name(self.path.name)}"
-        for rec in self._open(self.path):
-            if isinstance(rec, SonarRecord):
-                yield "sonar/frame", sonar_frame_from_record(rec, src, seq("sonar"))
-            elif isinstance(rec, NavRecord):
-                yield from _nav_messages(rec, src, seq, last)
-            elif isinstance(rec, DvlRecord):
-                if math.isfinite(rec.depth_m):  # the transducer's own pressure depth, before the velocity
-                    yield (
-                        "nav/depth",
-                        Depth.build(rec.stamp_ns, seq("depth"), src, depth_m=float(rec.depth_m)),
-                    )
-                yield "nav/dvl", dvl_from_record(rec, src, seq("dvl"))
+        held: tuple[str, Message] | None = None  # the last frame, until its navigation has gone out
+        try:
+            for rec in self._open(self.path):
+                if isinstance(rec, SonarRecord):
+                    if held is not None:
+                        yield held
+                    held = ("sonar/frame", sonar_frame_from_record(rec, src, seq("sonar")))
+                elif isinstance(rec, NavRecord):
+                    yield from _nav_messages(rec, src, seq, last)
+                elif isinstance(rec, DvlRecord):
+                    if math.isfinite(rec.depth_m):  # the transducer's own pressure depth, before the velocity
+                        yield (
+                            "nav/depth",
+                            Depth.build(rec.stamp_ns, seq("depth"), src, depth_m=float(rec.depth_m)),
+                        )
+                    yield "nav/dvl", dvl_from_record(rec, src, seq("dvl"))
+        except Exception:
+            if held is not None:
+                yield held
+            raise
+        if held is not None:
+            yield held
 
 
 def sonar_frame_from_record(rec: Any, source: str, seq: int) -> SonarFrame:

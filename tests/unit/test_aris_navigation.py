@@ -14,7 +14,7 @@ import pytest
 from pydantic import ValidationError
 from scipy.spatial.transform import Rotation
 
-from services.sensor_bridge.readers import NavRecord, SonarRecord, read_aris
+from services.sensor_bridge.readers import NavRecord, SonarRecord, TruncatedRecordError, read_aris
 from services.sensor_bridge.readers.aris import scan_aris_navigation
 from services.sensor_bridge.readers.aris_writer import write_aris
 from services.sensor_bridge.service import BridgeSettings, FixedMountSettings
@@ -263,11 +263,27 @@ def test_a_fixed_mount_publishes_its_attitude_position_and_no_motion(tmp_path):
     assert [m.depth_m for m in got["nav/depth"]] == [3.0] * 4  # depth still the file's
     # the mount's messages come before their frame, at its stamp
     topics = [t for t, _ in messages]
-    assert topics[:4] == ["nav/attitude", "nav/position", "nav/velocity", "sonar/frame"]
-    assert messages[0][1].header.stamp_ns == messages[3][1].header.stamp_ns
+    assert topics[:5] == ["nav/depth", "nav/attitude", "nav/position", "nav/velocity", "sonar/frame"]
+    assert messages[1][1].header.stamp_ns == messages[4][1].header.stamp_ns
     # without a fixed position the file's fixes go through and no velocity is invented
     moving = FixedMountSource(FileSource(settings.file), FixedMountSettings(heading_deg=0.0))
     topics = Counter(t for t, _ in moving.messages())
     assert topics["nav/position"] == 1 and topics["nav/velocity"] == 0 and topics["nav/attitude"] == 4
     with pytest.raises(ValidationError, match="both latitude_deg and longitude_deg"):
         FixedMountSettings(heading_deg=0.0, latitude_deg=43.0)
+
+
+def test_a_frames_navigation_goes_out_before_it_and_a_cut_file_ends_with_its_last_frame(tmp_path):
+    stamps = write(
+        tmp_path / "order.aris", [dict(Heading=10.0 + k, Pitch=1.0, Roll=2.0, Depth=4.0) for k in range(3)]
+    )
+    messages = list(FileSource(str(tmp_path / "order.aris")).messages())
+    assert [t for t, _ in messages] == ["nav/attitude", "nav/depth", "sonar/frame"] * 3
+    assert [m.header.stamp_ns for _, m in messages] == [s for s in stamps for _ in range(3)]
+    cut = tmp_path / "cut.aris"
+    cut.write_bytes((tmp_path / "order.aris").read_bytes()[: 1024 + 2 * (1024 + 20 * 48) + 500])
+    got = []
+    with pytest.raises(TruncatedRecordError):
+        for topic, _ in FileSource(str(cut)).messages():
+            got.append(topic)
+    assert got == ["nav/attitude", "nav/depth", "sonar/frame"] * 2
