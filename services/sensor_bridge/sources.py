@@ -264,6 +264,24 @@ def _nav_messages(
     the reader derived the vehicle's from it), depth, altitude, velocity over ground, a position fix.
     ``last`` (newest stamp per topic) drops a message not newer than its topic's last."""
     last = {} if last is None else last
+    # the fix first: it may be older than the record (FrameTime - GpsTimeAge), and a navigator takes a
+    # fix only after the velocities before it
+    lat, lon = getattr(rec, "latitude_deg", None), getattr(rec, "longitude_deg", None)
+    if lat is not None and lon is not None:
+        stamp = rec.position_stamp_ns if rec.position_stamp_ns is not None else rec.stamp_ns
+        if _fresh(last, "nav/position", stamp):
+            yield (
+                "nav/position",
+                PositionFix.build(
+                    stamp,
+                    seq("pos"),
+                    source,
+                    latitude_deg=float(lat),
+                    longitude_deg=float(lon),
+                    horizontal_sigma_m=RECORDING_POSITION_SIGMA_M,
+                    sensor="recording",
+                ),
+            )
     attitude = rec.vehicle_attitude() if hasattr(rec, "vehicle_attitude") else None
     if (
         attitude is not None
@@ -315,22 +333,6 @@ def _nav_messages(
                 sensor="recording",
             ),
         )
-    lat, lon = getattr(rec, "latitude_deg", None), getattr(rec, "longitude_deg", None)
-    if lat is not None and lon is not None:
-        stamp = rec.position_stamp_ns if rec.position_stamp_ns is not None else rec.stamp_ns
-        if _fresh(last, "nav/position", stamp):
-            yield (
-                "nav/position",
-                PositionFix.build(
-                    stamp,
-                    seq("pos"),
-                    source,
-                    latitude_deg=float(lat),
-                    longitude_deg=float(lon),
-                    horizontal_sigma_m=RECORDING_POSITION_SIGMA_M,
-                    sensor="recording",
-                ),
-            )
 
 
 class FixedMountSource:
