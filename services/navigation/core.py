@@ -51,13 +51,14 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas.errors import FlsightError
 from services.common import geometry as g
+from services.common.geodesy import GeoOrigin
 from services.common.stamps import StampGuard, StampRejected
 
-from .filters import PositionCovarianceModel, SeafloorTracker, SourceErrorModel, VelocityFilter
+from .filters import FixTrack, PositionCovarianceModel, SeafloorTracker, SourceErrorModel, VelocityFilter
 
 __all__ = [
     "NavInputError",
@@ -67,10 +68,15 @@ __all__ = [
     "Navigator",
     "ResumeOutcome",
     "STREAMS",
+    "VELOCITY_SOURCES",
     "horizontal_sigma_m",
 ]
 
-STREAMS = ("attitude", "dvl", "depth", "altitude")
+STREAMS = ("attitude", "dvl", "velocity", "position", "depth", "altitude")
+VELOCITY_SOURCES = ("dvl", "velocity", "fixes", "none")
+"""What a state's velocity came from (``NavState.velocity_source``): a DVL's bottom track, a
+:meth:`Navigator.add_ground_velocity` (``GroundVelocity``: INS, speed log, a recording's own), the
+fixes-only track (:class:`~.filters.FixTrack`), or nothing."""
 _NAN3 = (math.nan, math.nan, math.nan)
 _ZERO3 = (0.0, 0.0, 0.0)
 
@@ -78,10 +84,12 @@ _ZERO3 = (0.0, 0.0, 0.0)
 class NavInputError(FlsightError):
     """A navigation sample was rejected; the navigator dropped it and keeps running.
 
-    ``stream``: one of ``attitude``, ``dvl``, ``depth``, ``altitude``. ``reason``: a short key,
-    counted in :attr:`Navigator.rejections` (``duplicate_stamp``, ``out_of_order``, ``clock_jump``,
-    ``non_finite``, ``out_of_range``, ``bad_shape``, ``bad_value``, ``implausible_jump``,
-    ``no_attitude``). ``field``: the argument that was wrong. ``value``: the offending value.
+    ``stream``: one of :data:`STREAMS` (``velocity``: a GroundVelocity, ``position``: a PositionFix).
+    ``reason``: a short key, counted in :attr:`Navigator.rejections` (``duplicate_stamp``,
+    ``out_of_order``, ``clock_jump``, ``non_finite``, ``out_of_range``, ``bad_shape``, ``bad_value``,
+    ``implausible_jump``, ``no_attitude``; ``behind_chain``: stamped before the dead-reckoning chain's
+    newest node, which another stream already put later; ``outlier``: a fix beyond
+    ``fix_gate_sigmas``). ``field``: the argument that was wrong. ``value``: the offending value.
     """
 
     def __init__(self, stream: str, reason: str, field: str, value=None, detail: str = "") -> None:
@@ -360,6 +368,74 @@ class NavigatorConfig(BaseModel):
         "nothing was integrated for the gap between the stored state and the first DVL sample, so each "
         "position variance grows by (this × gap)². Not max_speed_mps, the DVL's plausibility bound.",
     )
+    # -- navigation without a DVL: a GroundVelocity (INS, speed log, a recording's own) and position fixes
+    ground_velocity_sigma_mps: float = Field(
+        0.05,
+        gt=0,
+        description="1-σ of one GroundVelocity component (m/s) when a sample gives no covariance. 5 cm/s: "
+        "an unknown instrument's speed over ground (a recording's Velocity), five times a DVL's.",
+    )
+    ground_velocity_scale_sigma_percent: float = Field(
+        2.0,
+        ge=0,
+        description="1-σ of a GroundVelocity's scale-factor error (%): the error sources' model "
+        "(filters.SourceErrorModel) takes it instead of dvl_scale_sigma_percent while the chain runs on a "
+        "GroundVelocity. A constant error, not noise: it grows the position error coherently, which the "
+        "fixes' updates keep (see Navigator._fix_update). 2 %: a recording's speed of unknown origin; a "
+        "speed log's water-relative error (the current) is not a scale and is not modelled.",
+    )
+    dvl_priority_s: float = Field(
+        5.0,
+        ge=0,
+        description="A GroundVelocity is not used (counted as superseded) while the DVL's last bottom-locked "
+        "velocity is at most this old (s): bottom track wins while it has lock, the other fills its gaps. "
+        "Longer than the DVL's period (a glider's 0.3 Hz PD0 needs 4 s), so one late DVL sample does not "
+        "hand the chain to the other source and back.",
+    )
+    origin_lat_deg: float | None = Field(
+        None,
+        ge=-90,
+        le=90,
+        description="Latitude (deg, WGS 84) of the local frame's (0, 0), declared; None: the first accepted "
+        "position fix sets it. Give origin_lon_deg with it. With a declared origin, initial_position_ned_m "
+        "and initial_position_sigma_m say where the vehicle starts in that frame (a first fix that comes "
+        "before the first velocity sets the start instead).",
+    )
+    origin_lon_deg: float | None = Field(
+        None,
+        ge=-180,
+        le=180,
+        description="Longitude (deg, WGS 84) of the declared origin (see origin_lat_deg).",
+    )
+    fix_gate_sigmas: float = Field(
+        5.0,
+        gt=0,
+        description="A position fix whose innovation (fix minus the predicted position) exceeds this many σ "
+        "of its covariance (Mahalanobis distance, the chain's position covariance plus the fix's) is "
+        "rejected as an outlier (counted). 5 σ: a true fix is rejected with probability 4e-6 (χ², 2 dof).",
+    )
+    fix_reanchor_after: int = Field(
+        5,
+        ge=1,
+        description="After this many consecutive fixes rejected as outliers, the next one is taken as the "
+        "position itself (covariance the fix's; event fix_reanchor): the chain, not the fixes, is wrong "
+        "then (a drift its covariance did not foresee), and a navigation that refuses every fix forever "
+        "helps nobody. The position jumps there.",
+    )
+    fix_process_noise: float = Field(
+        0.01,
+        gt=0,
+        description="White-acceleration density q (m²/s³) of the constant-velocity model that navigates "
+        "from fixes alone (no velocity source at all; filters.FixTrack): the velocity's variance grows "
+        "by q per second between fixes. 0.01: σ_v 0.1 m/s after 1 s, an AUV's manoeuvring accelerations "
+        "(a few cm/s² sustained for seconds).",
+    )
+
+    @model_validator(mode="after")
+    def _origin_pair(self) -> NavigatorConfig:
+        if (self.origin_lat_deg is None) != (self.origin_lon_deg is None):
+            raise ValueError("origin_lat_deg and origin_lon_deg must be given together (or neither)")
+        return self
 
 
 @dataclass(slots=True)
@@ -403,6 +479,12 @@ class NavState:
     distance_travelled_m: float
     altitude_sigma_m: float | None = None
     """1-σ of ``altitude_m`` (m) when the source knows it (the DVL's seafloor tracker), else None."""
+    velocity_source: str = "none"
+    """What the velocity of this state came from: one of :data:`VELOCITY_SOURCES`."""
+    origin_lat_deg: float | None = None
+    """Latitude (deg, WGS 84) of the local frame's (0, 0): declared, or set by the first fix; None before."""
+    origin_lon_deg: float | None = None
+    """Longitude (deg, WGS 84) of the origin, with origin_lat_deg."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -637,6 +719,8 @@ class _Node:
     distance: float
     cov: PositionCovarianceModel
     src: tuple = ()  # SourceErrorModel covariance at the node (16 floats; see filters.SourceErrorModel)
+    vsrc: str = "none"  # where v_out came from: 'dvl' | 'velocity' (a GroundVelocity) | 'none'
+    xab: tuple = ()  # cross-covariance (2×2 row-major, m²) of the filter's and the sources' horizontal δp
 
 
 # --------------------------------------------------------------------------------------------
@@ -722,6 +806,22 @@ class Navigator:
         """Rejected samples per ``(stream, reason)``."""
         self.events: Counter[str] = Counter()
         """Things that are not rejections but worth a health line (``clock_resync:dvl``, ...)."""
+        self.accepted: Counter[str] = Counter()
+        """Samples taken per stream (:data:`STREAMS`); a GroundVelocity superseded by the DVL is taken
+        (its stamp counts) but not used: ``events['velocity_superseded_by_dvl']``."""
+        self._prio_ns = int(cfg.dvl_priority_s * ns)
+        self._last_dvl_lock_ns: int | None = None  # stamp of the last bottom-locked DVL velocity fused
+        self._track = FixTrack(cfg.fix_process_noise, cfg.max_speed_mps)
+        self._scale_src = "dvl"  # whose scale factor the error sources' model holds (see _scale_for)
+        self._fix_rejected_run = 0  # consecutive fixes rejected as outliers
+        self.origin: GeoOrigin | None = None
+        """The geodetic position of the local frame's (0, 0): declared (``origin_lat_deg``) or set by the
+        first accepted fix (:meth:`add_position_fix`); None before."""
+        self.origin_source = "none"
+        """``'config'``, ``'fix'``, ``'resumed'`` (a stored state's, :meth:`resume`) or ``'none'``."""
+        if cfg.origin_lat_deg is not None and cfg.origin_lon_deg is not None:
+            self.origin = GeoOrigin(float(cfg.origin_lat_deg), float(cfg.origin_lon_deg))
+            self.origin_source = "config"
 
     # ---------------------------------------------------------------------------------- input
 
@@ -789,6 +889,7 @@ class Navigator:
                     "attitude", "implausible_jump", "attitude", rpy, f"implies {rate:.2f} rad/s"
                 )
         self._accept_stamp("attitude", t)
+        self.accepted["attitude"] += 1
         att.append(t, R, rates)
         att.trim(t - self._history_ns)
 
@@ -803,6 +904,7 @@ class Navigator:
         if resynced:
             self._depth.clear()
         self._accept_stamp("depth", t)
+        self.accepted["depth"] += 1
         self._depth.append(t, d)
         self._depth.trim(t - self._history_ns)
 
@@ -818,6 +920,7 @@ class Navigator:
         if resynced:
             hist.clear()
         self._accept_stamp("altitude", t)
+        self.accepted["altitude"] += 1
         hist.append(t, h)
         hist.trim(t - self._history_ns)
 
@@ -880,9 +983,8 @@ class Navigator:
                 raise self._reject("dvl", "bad_shape", "velocity_cov", cov.shape, "expected finite (3, 3)")
 
         t, resynced = self._check_stamp("dvl", stamp_ns)
-        brk = self._clock_break
-        if brk is not None and self._nodes and self._nodes[-1].t <= brk[0] and t >= brk[1]:
-            resynced = True  # another stream confirmed a clock jump: do not integrate across it
+        resynced = self._confirmed_resync(t, resynced)
+        self._check_behind_chain("dvl", t, resynced)
         if own_rpy is not None and self._use_dvl_attitude(t):
             try:
                 self._ingest_attitude(t, own_rpy, None)
@@ -895,6 +997,7 @@ class Navigator:
             if R is None:
                 raise self._reject("dvl", "no_attitude", "stamp_ns", t, "no attitude at this stamp")
         self._accept_stamp("dvl", t)
+        self.accepted["dvl"] += 1
         omega = self._rates_at(t)[0]
 
         # Measured velocity of the body origin, body frame: v_b = R_dvl·v_dvl - ω × l
@@ -924,15 +1027,284 @@ class Navigator:
         if resynced:
             self._restart_chain()
             self._clock_break = None
-        self._commit(t, R, z, R_meas, lock)
-        out = self.resume_outcome
-        if out is not None and out.resumed and out.sigma_m is None:  # the first node after resume()
-            k = self._nodes[-1]
-            extra = (cfg.dr_error_fraction * k.distance) ** 2
-            self.resume_outcome = replace(out, sigma_m=horizontal_sigma_m(k.cov.position_cov(0.0), extra))
+        if z is not None:
+            self._last_dvl_lock_ns = t
+        self._commit(t, R, z, R_meas, lock, vsrc="dvl")
+        self._after_commit()
         if ranges is not None:
             self._dvl_altitude(t, R, ranges, dirs, self._nodes[-1])
         self._trim_nodes(t - self._history_ns)
+
+    def _confirmed_resync(self, t: int, resynced: bool) -> bool:
+        brk = self._clock_break
+        if brk is not None and self._nodes and self._nodes[-1].t <= brk[0] and t >= brk[1]:
+            return True  # another stream confirmed a clock jump: do not integrate across it
+        return resynced
+
+    def _check_behind_chain(self, stream: str, t: int, resynced: bool) -> None:
+        """The chain's nodes are in time order, whichever stream made them (DVL, GroundVelocity, fix): a
+        sample at or before the newest node (put there by another stream) cannot be integrated."""
+        if not resynced and self._nodes and t <= self._nodes[-1].t:
+            raise self._reject(
+                stream, "behind_chain", "stamp_ns", t,
+                f"at or before the dead-reckoning chain's newest node ({self._nodes[-1].t})",
+            )  # fmt: skip
+
+    def _after_commit(self) -> None:
+        out = self.resume_outcome
+        if out is not None and out.resumed and out.sigma_m is None:  # the first node after resume()
+            k = self._nodes[-1]
+            extra = (self.config.dr_error_fraction * k.distance) ** 2
+            self.resume_outcome = replace(out, sigma_m=horizontal_sigma_m(k.cov.position_cov(0.0), extra))
+
+    def add_ground_velocity(
+        self,
+        stamp_ns: int,
+        velocity,
+        frame: Literal["body", "earth"] = "body",
+        velocity_cov=None,
+    ) -> bool:
+        """One velocity over ground that is not a DVL's bottom track (a ``GroundVelocity``: an INS, a speed
+        log, a recording's own navigation): dead reckoning as with a DVL sample that has no beams.
+
+        ``velocity`` (3,) m/s *of the body origin* (no lever arm is applied: an INS or a recording gives
+        the vehicle's velocity, not a transducer's) in ``frame``: 'body' (FRD) or 'earth' (NED, brought to
+        the body by the attitude at ``stamp_ns``). ``velocity_cov`` (3, 3) m²/s² in ``frame`` (default
+        ``ground_velocity_sigma_mps²·I``). It feeds the same chain as :meth:`add_dvl` (stream
+        ``'velocity'`` for the stamp checks and the rejection counts), gives no altitude, and says
+        ``velocity_source='velocity'`` in the states it makes.
+
+        Priority: a DVL's bottom track wins while it has lock. A sample within ``dvl_priority_s`` after
+        the last bottom-locked DVL velocity (or before it) is taken but not used (returns False, counted
+        in ``events['velocity_superseded_by_dvl']``); otherwise it is integrated (returns True), so it
+        fills the DVL's gaps (no lock, silence) and the DVL takes over again at its next locked sample.
+        Raises :class:`NavInputError` (counted) on bad input; the navigator is unchanged then.
+        """
+        cfg = self.config
+        if frame not in ("body", "earth"):
+            raise self._reject("velocity", "bad_value", "frame", frame, "expected 'body' or 'earth'")
+        v = _finite3(velocity, "velocity", "velocity", self._reject)
+        speed = math.hypot(*v)
+        if speed > cfg.max_speed_mps:
+            raise self._reject("velocity", "out_of_range", "velocity", v, f"|v| = {speed:.2f} m/s too fast")
+        cov = None
+        if velocity_cov is not None:
+            cov = np.asarray(velocity_cov, float)
+            if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+                raise self._reject(
+                    "velocity", "bad_shape", "velocity_cov", cov.shape, "expected finite (3, 3)"
+                )
+            if np.any(np.diag(cov) < 0) or not np.allclose(cov, cov.T, rtol=1e-6, atol=1e-12):
+                raise self._reject("velocity", "bad_value", "velocity_cov", cov.tolist(), "not a covariance")
+        t, resynced = self._check_stamp("velocity", stamp_ns)
+        last_lock = self._last_dvl_lock_ns
+        if last_lock is not None and t - last_lock <= self._prio_ns:
+            self._accept_stamp("velocity", t)
+            self.accepted["velocity"] += 1
+            self.events["velocity_superseded_by_dvl"] += 1
+            return False
+        resynced = self._confirmed_resync(t, resynced)
+        self._check_behind_chain("velocity", t, resynced)
+        R = self._attitude_at(t)[0]
+        if R is None:
+            raise self._reject("velocity", "no_attitude", "stamp_ns", t, "no attitude at this stamp")
+        self._accept_stamp("velocity", t)
+        self.accepted["velocity"] += 1
+        vb = v if frame == "body" else g.mat3_apply_transpose(R, v)
+        if cov is None:
+            R_meas = np.eye(3) * cfg.ground_velocity_sigma_mps**2
+        elif frame == "earth":
+            M = np.asarray(R).reshape(3, 3).T  # world -> body: Σ_b = Rᵀ Σ_w R
+            R_meas = M @ cov @ M.T
+        else:
+            R_meas = cov
+        if resynced:
+            self._restart_chain()
+            self._clock_break = None
+        self._commit(t, R, np.array(vb), R_meas, False, vsrc="velocity")
+        self._after_commit()
+        self._trim_nodes(t - self._history_ns)
+        return True
+
+    def add_position_fix(
+        self, stamp_ns: int, latitude_deg: float, longitude_deg: float, horizontal_sigma_m: float
+    ) -> str:
+        """One geodetic fix of the body origin (a ``PositionFix``: GNSS, USBL/LBL, an INS's, a recording's
+        Latitude/Longitude; WGS 84 deg, 1-σ of each horizontal axis in m). Returns what it did:
+
+        * ``'origin'``: no origin yet (none declared): this fix sets it (:attr:`origin`). The origin is
+          placed so that the fix's local (north, east) is where navigation has the vehicle at this stamp
+          (so the local frame the chain already integrates in, and a map built in it, does not move):
+          exactly the fix where nothing moved the vehicle yet (``initial_position_ned_m`` north and east
+          zero, the usual case). The horizontal position covariance becomes the fix's (the frame was
+          arbitrary before: the fix is all that places it on the Earth).
+        * ``'updated'``: a Kalman update of the horizontal position, the fix's ``σ²·I`` against the
+          position covariance of the chain at the fix (the velocity filter's plus the heading and scale
+          errors', which the fix absorbs: filters.SourceErrorModel's position block starts again from 0),
+          at a node of the chain put at the fix's stamp (as if a velocity sample without a velocity had
+          come). With no velocity source at all, the fix goes to the fixes-only track instead
+          (:class:`~.filters.FixTrack`: a constant-velocity filter whose velocity comes from consecutive
+          fixes; the states between two fixes are interpolated, see there).
+        * ``'reanchored'``: see ``fix_reanchor_after``.
+
+        A fix whose innovation is beyond ``fix_gate_sigmas`` σ (Mahalanobis, the predicted position's
+        covariance plus the fix's) raises :class:`NavInputError` (``outlier``, counted) and changes
+        nothing; so do bad values, bad stamps (stream ``'position'``) and a fix stamped before the chain's
+        newest node (``behind_chain``: feed the chain's streams in stamp order, velocity before a fix of
+        the same stamp).
+        """
+        cfg = self.config
+        vals = []
+        for name, x in (("latitude_deg", latitude_deg), ("longitude_deg", longitude_deg),
+                        ("horizontal_sigma_m", horizontal_sigma_m)):  # fmt: skip
+            if isinstance(x, bool) or not isinstance(x, int | float | np.floating | np.integer):
+                raise self._reject("position", "bad_value", name, x, "not a number")
+            if not math.isfinite(float(x)):
+                raise self._reject("position", "non_finite", name, x, "NaN or inf")
+            vals.append(float(x))
+        lat, lon, sigma = vals
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise self._reject("position", "out_of_range", "latitude_deg", (lat, lon), "not a WGS 84 lat/lon")
+        if not sigma > 0.0:
+            raise self._reject("position", "out_of_range", "horizontal_sigma_m", sigma, "must be > 0")
+        t, resynced = self._check_stamp("position", stamp_ns)
+        chain = bool(self._nodes) and self._anchored
+        R = None
+        if chain:
+            resynced = self._confirmed_resync(t, resynced)
+            if not resynced and t < self._nodes[-1].t:
+                raise self._reject(
+                    "position", "behind_chain", "stamp_ns", t,
+                    f"before the dead-reckoning chain's newest node ({self._nodes[-1].t})",
+                )  # fmt: skip
+            R = self._nodes[-1].R if t == self._nodes[-1].t else self._attitude_at(t)[0]
+            if R is None:
+                raise self._reject("position", "no_attitude", "stamp_ns", t, "no attitude at this stamp")
+            if resynced:
+                self._restart_chain()
+                self._clock_break = None
+                chain = False  # a new chain starts at the next velocity; the track carries the fixes
+        elif resynced:
+            self._track.clear()
+        # where navigation has the vehicle now, and how well (m, m²)
+        if chain:
+            s = self.state_at(t)
+            p_pred, P_pred = s.position_ned[:2], s.position_cov[:2, :2]
+        elif len(self._track) and t > self._track.t[-1]:
+            r = self._track.at(t)
+            p_pred, P_pred = r[0], r[1]
+        else:
+            p_pred, P_pred = np.asarray(cfg.initial_position_ned_m[:2], float), None
+        outcome = "updated"
+        if self.origin is None:
+            self.origin = self._place_origin(lat, lon, p_pred)
+            self.origin_source = "fix"
+            outcome = "origin"
+        y = np.array([float(c) for c in self.origin.to_local(lat, lon)])
+        if outcome != "origin" and P_pred is not None:
+            nu = y - p_pred
+            S = P_pred + np.eye(2) * sigma**2  # S = P + R
+            d = float(math.sqrt(max(nu @ np.linalg.solve(S, nu), 0.0)))
+            if d > cfg.fix_gate_sigmas:
+                if self._fix_rejected_run < cfg.fix_reanchor_after:
+                    self._fix_rejected_run += 1
+                    raise self._reject(
+                        "position", "outlier", "latitude_deg", (lat, lon),
+                        f"{d:.1f} σ from the predicted position (|ν| = {math.hypot(*nu):.1f} m, gate "
+                        f"{cfg.fix_gate_sigmas:g} σ)",
+                    )  # fmt: skip
+                outcome = "reanchored"
+                self.events["fix_reanchor"] += 1
+        self._fix_rejected_run = 0
+        self._accept_stamp("position", t)
+        self.accepted["position"] += 1
+        if chain:
+            k = self._nodes[-1]
+            if t > k.t:
+                self._commit(t, R, None, None, k.lock, vsrc=k.vsrc)
+            self._fix_update(y, sigma, anchor=outcome != "updated")
+            self._trim_nodes(t - self._history_ns)
+        else:
+            if outcome == "reanchored" or (len(self._track) and t <= self._track.t[-1]):
+                self._track.clear()
+            self._track.add(t, y, sigma)
+            self._track.trim(t - self._history_ns)
+        if outcome == "origin":
+            self.events["origin_from_fix"] += 1
+        return outcome
+
+    def _place_origin(self, lat: float, lon: float, p_ne) -> GeoOrigin:
+        """The origin whose local frame has the fix ``(lat, lon)`` at ``p_ne`` (north, east, m): the fix
+        itself when ``p_ne`` is zero; else moved by ``-p_ne`` from it, refined twice (the azimuthal
+        projection is not symmetric between two points: the meridians converge)."""
+        pn, pe = float(p_ne[0]), float(p_ne[1])
+        if pn == 0.0 and pe == 0.0:
+            return GeoOrigin(lat, lon)
+        o = GeoOrigin(lat, lon)
+        la, lo = o.to_geodetic(-pn, -pe)
+        o = GeoOrigin(float(la), float(lo))
+        for _ in range(2):
+            n, e = o.to_local(lat, lon)
+            la, lo = o.to_geodetic(float(n) - pn, float(e) - pe)  # move the origin against the residual
+            o = GeoOrigin(float(la), float(lo))
+        return o
+
+    def _fix_update(self, y: np.ndarray, sigma: float, anchor: bool) -> None:
+        """Kalman update of the newest node's horizontal position with the fix ``y`` (north, east, m) of
+        1-σ ``sigma`` (m); ``anchor``: the fix *is* the position (origin, reanchor): covariance ``σ²·I``,
+        uncorrelated with anything.
+
+        The horizontal position error is ``e = a + b``: ``a`` the velocity filter's (covariance ``A``, its
+        position block), ``b`` the error sources' (``B``, filters.SourceErrorModel's position block), with
+        cross-covariance ``C`` (zero until a fix correlates them). A Schmidt-Kalman update, the velocity and
+        the error sources' parameters (heading bias, scale) *considered*, not corrected::
+
+            Σ = A + B + C + Cᵀ,  S = Σ + σ²I,  K_a = (A + C)S⁻¹,  K_b = (B + Cᵀ)S⁻¹
+            p⁺ = p + (K_a + K_b)(y - p)
+            A⁺ = A - K_a S K_aᵀ,  B⁺ = B - K_b S K_bᵀ,  C⁺ = C - K_a S K_bᵀ   (A⁺ + B⁺ + C⁺ + C⁺ᵀ = Σ - ΣS⁻¹Σ)
+            Cov(a, v)⁺ = (I - K_a)·Cov(a, v),  Cov(b, θ)⁺ = (I - K_b)·Cov(b, θ)
+
+        Keeping ``Cov(b, θ)`` is what keeps a biased velocity honest: a scale error the fixes keep pulling
+        back still grows the error coherently between them, so the covariance converges to the lag the
+        bias leaves, not to zero. (Cov(a, θ) and Cov(b, v), which the update would create, are not
+        kept.)"""
+        k = self._nodes[-1]
+        P = self._filter.P
+        src = np.asarray(k.src, float).reshape(4, 4) if k.src else np.zeros((4, 4))
+        A = P[0:2, 0:2].copy()
+        B = src[0:2, 0:2].copy()
+        C = np.asarray(k.xab, float).reshape(2, 2) if k.xab else np.zeros((2, 2))
+        Rf = np.eye(2) * sigma**2
+        p = np.array(k.p[:2])
+        if anchor:
+            p_new = np.asarray(y, float)
+            A_new, B_new, C_new = Rf, np.zeros((2, 2)), np.zeros((2, 2))
+            Ka = Kb = np.eye(2)
+        else:
+            Sigma = A + B + C + C.T
+            S = Sigma + Rf
+            S_inv = np.linalg.inv(S)
+            Ka = (A + C) @ S_inv
+            Kb = (B + C.T) @ S_inv
+            p_new = p + (Ka + Kb) @ (y - p)
+            A_new = A - Ka @ S @ Ka.T
+            B_new = B - Kb @ S @ Kb.T
+            C_new = C - Ka @ S @ Kb.T
+        cross = (np.eye(2) - Ka) @ P[0:2, 2:6]
+        P[0:2, 0:2] = 0.5 * (A_new + A_new.T)
+        P[0:2, 2:6] = cross
+        P[2:6, 0:2] = cross.T
+        if k.src:
+            theta = (np.eye(2) - Kb) @ src[0:2, 2:4]
+            src[0:2, 0:2] = 0.5 * (B_new + B_new.T)
+            src[0:2, 2:4] = theta
+            src[2:4, 0:2] = theta.T
+            k.src = tuple(src.ravel().tolist())
+            k.xab = tuple(C_new.ravel().tolist())
+        else:
+            P[0:2, 0:2] += 0.5 * (B_new + B_new.T) + C_new + C_new.T  # no sources' model: all in A
+        k.p = (float(p_new[0]), float(p_new[1]), k.p[2])
+        k.cov = self._filter.covariance_model(np.asarray(k.R).reshape(3, 3), k.cov.q)
 
     def _use_dvl_attitude(self, t: int) -> bool:
         mode = self.config.attitude_from_dvl
@@ -1071,6 +1443,9 @@ class Navigator:
             P[0, 1] += ne
             P[1, 0] += ne
             P[1, 1] += ee
+        if k.xab:
+            C = np.asarray(k.xab, float).reshape(2, 2)
+            P[0:2, 0:2] += C + C.T
         return P
 
     def resume(self, snapshot: NavSnapshot, max_gap_s: float | None = None) -> None:
@@ -1119,7 +1494,8 @@ class Navigator:
         self._append_node(
             _Node(snap.stamp_ns, p, vw, vw, vb, speed, speed, R, bool(snap.velocity_valid),
                   bool(snap.bottom_lock), int(snap.last_velocity_ns), float(snap.distance_m),
-                  f.covariance_model(np.asarray(R).reshape(3, 3)), self._src.P0)
+                  f.covariance_model(np.asarray(R).reshape(3, 3)), self._src.P0,
+                  "dvl" if snap.velocity_valid else "none")
         )  # fmt: skip
         reason = "resumed"
         if gap_ns <= 0:
@@ -1140,7 +1516,24 @@ class Navigator:
         self._node_t = []
         self._restart_from = last
 
-    def _commit(self, t: int, R: g.Mat3, z, R_meas, lock: bool) -> None:
+    def _from_track(self, t: int):
+        """At the first velocity ever fused, after fixes alone navigated (:class:`~.filters.FixTrack`):
+        ``(north, east, P_pp (2, 2), distance)`` of the track at ``t``, where the chain starts; else None."""
+        if not len(self._track) or t < self._track.t[0]:
+            return None
+        p2, P2, _, _, dist, _, _ = self._track.at(t)
+        return float(p2[0]), float(p2[1]), P2, dist
+
+    def _start_at_track(self, start) -> None:
+        P = self._filter.P
+        P[0:2, 0:2] = start[2]
+        P[0:2, 2:6] = 0.0
+        P[2:6, 0:2] = 0.0
+        self.events["chain_started_from_fixes"] += 1
+
+    def _commit(self, t: int, R: g.Mat3, z, R_meas, lock: bool, vsrc: str = "dvl") -> None:
+        """Put a node at ``t``: ``z`` the body velocity measured there (None: none, a coast), ``vsrc``
+        its source ('dvl' or 'velocity'; a node without ``z`` carries the previous node's)."""
         cfg = self.config
         if self._resume is not None:
             self._start_from_resume(t)
@@ -1156,17 +1549,26 @@ class Navigator:
             valid = z is not None
             if valid:
                 f.update(z, R_meas)
+                start = self._from_track(t) if prev is None and not self._anchored else None
+                if start is not None:
+                    p, dist = (start[0], start[1], p[2]), start[3]
+                    self._start_at_track(start)
                 self._anchored = True
             vb = tuple(f.velocity_body.tolist()) if valid else _ZERO3
             vw = g.mat3_apply(R, vb)
             speed = math.sqrt(vb[0] ** 2 + vb[1] ** 2 + vb[2] ** 2)
             if self._R0 is None:
                 self._R0, self._pz0 = R, p[2]
-            src = self._src.P0 if prev is None else prev.src
+            if prev is None:
+                src, self._scale_src = self._src.P0, "dvl"
+            else:
+                src = prev.src
+            if valid:
+                src = self._scale_for(src, vsrc)
             cov = f.covariance_model(np.asarray(R).reshape(3, 3)) if self._anchored else self._origin_model()
             self._append_node(
                 _Node(t, p, vw, vw, vb, speed, speed, R, valid, lock, t if valid else -(1 << 62), dist,
-                      cov, src)
+                      cov, src, vsrc if valid else "none", prev.xab if prev is not None else ())
             )  # fmt: skip
             return
         k = self._nodes[-1]
@@ -1185,7 +1587,8 @@ class Navigator:
             f.forget_velocity()
             src = self._src.step(k.src, p[0] - k.p[0], p[1] - k.p[1], dte)
             k = _Node(t_e, p, v_in, _ZERO3, _ZERO3, speed, 0.0, R_e, False, False, k.t_good, dist,
-                      f.covariance_model(np.asarray(R_e).reshape(3, 3), q_coast), src)  # fmt: skip
+                      f.covariance_model(np.asarray(R_e).reshape(3, 3), q_coast), src, "none",
+                      k.xab)  # fmt: skip
             self._append_node(k)
         dt = (t - k.t) * 1e-9
         # a step that ends without a velocity is a coast: the velocity drifts as coast_process_noise says
@@ -1193,15 +1596,20 @@ class Navigator:
         f.predict(dt, np.asarray(g.interpolate_rotation_fast(k.R, R, 0.5)).reshape(3, 3), q)
         t_good = k.t_good
         src = None
+        start = None
         if z is not None:
             f.update(z, R_meas)
             t_good = t
             if not self._anchored:
                 # the first velocity ever: nothing moved the chain before it (no velocity to integrate),
                 # so the origin is where this one is measured, known as well as initial_position_sigma_m;
-                # not where an unlocked first sample happened to be, max_speed × the wait away
+                # not where an unlocked first sample happened to be, max_speed × the wait away (or where
+                # the fixes-only track has the vehicle, if fixes came before)
                 f.anchor_position(cfg.initial_position_sigma_m)
-                src = self._src.P0
+                start = self._from_track(t)
+                if start is not None:
+                    self._start_at_track(start)
+                src, self._scale_src = self._src.P0, "dvl"
                 self._anchored = True
         elif not self._anchored:
             f.anchor_position(cfg.initial_position_sigma_m)  # no velocity yet: the chain is the origin
@@ -1214,12 +1622,37 @@ class Navigator:
         # trapezoid of world velocities between nodes (paper 000 eq. 4 integrated)
         p = tuple(pk + 0.5 * dt * (a + b) for pk, a, b in zip(k.p, k.v_out, v_in, strict=True))
         dist = k.distance + 0.5 * dt * (k.speed_out + speed_in)
+        if start is not None:
+            p, dist = (start[0], start[1], p[2]), start[3]
+        xab = k.xab if src is None else ()
         if src is None:
             src = self._src.step(k.src, p[0] - k.p[0], p[1] - k.p[1], dt)
+        if z is not None:
+            src = self._scale_for(src, vsrc)
         cov = f.covariance_model(np.asarray(R).reshape(3, 3), q) if self._anchored else self._origin_model()
+        vs = vsrc if z is not None else (k.vsrc if valid else "none")
         self._append_node(
-            _Node(t, p, v_in, v_out, vb, speed_in, speed, R, valid, lock, t_good, dist, cov, src)
+            _Node(t, p, v_in, v_out, vb, speed_in, speed, R, valid, lock, t_good, dist, cov, src, vs, xab)
         )  # fmt: skip
+
+    def _scale_for(self, src: tuple, vsrc: str) -> tuple:
+        """The error sources' covariance ``src`` with the scale factor of the velocity source ``vsrc``: the
+        DVL's (``dvl_scale_sigma_percent``) or the GroundVelocity's (``ground_velocity_scale_sigma_percent``).
+        When the source changes, the new instrument's scale error is a new parameter: its variance the new
+        one's, uncorrelated with the error so far (which stays in the position block)."""
+        if vsrc == self._scale_src or not src:
+            return src
+        self._scale_src = vsrc
+        pct = (
+            self.config.dvl_scale_sigma_percent
+            if vsrc == "dvl"
+            else self.config.ground_velocity_scale_sigma_percent
+        )
+        P = np.asarray(src, float).reshape(4, 4).copy()
+        P[3, :] = 0.0
+        P[:, 3] = 0.0
+        P[3, 3] = (0.01 * pct) ** 2
+        return tuple(P.ravel().tolist())
 
     def _origin_model(self) -> PositionCovarianceModel:
         """Before the first velocity (a fresh start without bottom lock) nothing moves the chain: its
@@ -1295,23 +1728,33 @@ class Navigator:
     def ready(self, stamp_ns: int) -> bool:
         """True when attitude and DVL samples at or after ``stamp_ns`` have arrived, so that
         :meth:`state_at` interpolates rather than extrapolates (a shell may hold a ping until then)."""
-        return (
-            bool(self._att.t)
-            and self._att.t[-1] >= stamp_ns
-            and bool(self._node_t)
-            and (self._node_t[-1] >= stamp_ns)
-        )
+        newest = max(self._node_t[-1] if self._node_t else -1, self._track.t[-1] if len(self._track) else -1)
+        return bool(self._att.t) and self._att.t[-1] >= stamp_ns and newest >= stamp_ns
 
     def state_at(self, stamp_ns: int) -> NavState:
         """The navigation state at a ping's ``stamp_ns`` (UTC ns). Never raises for a bad time: a ping
-        that navigation cannot cover gets ``valid=False`` with the reason."""
-        t = int(stamp_ns)
+        that navigation cannot cover gets ``valid=False`` with the reason.
+
+        From the dead-reckoning chain (DVL or GroundVelocity, fixes as updates) where it covers the
+        stamp; else from the fixes-only track (no velocity source yet: ``velocity_source='fixes'``); else
+        invalid (``no_dvl``: nothing navigates yet). ``origin_lat_deg``/``origin_lon_deg``: the origin
+        known now (it is one per navigator: set once, it never moves)."""
+        s = self._state_at(int(stamp_ns))
+        if self.origin is not None:
+            s.origin_lat_deg, s.origin_lon_deg = float(self.origin.lat_deg), float(self.origin.lon_deg)
+        return s
+
+    def _state_at(self, t: int) -> NavState:
         R, omega, rates_source, extrap_s, reason = self._attitude_at(t)
         nodes = self._nodes
         node_t = self._node_t
+        i = bisect.bisect_right(node_t, t)
+        if not nodes or i == 0 or not self._anchored:
+            s = self._track_state(t, R, omega, rates_source, extrap_s, reason)
+            if s is not None:
+                return s
         if not nodes:
             return self._invalid_state(t, R, omega, rates_source, extrap_s, reason or "no_dvl")
-        i = bisect.bisect_right(node_t, t)
         if i == 0:
             return self._invalid_state(t, R, omega, rates_source, extrap_s, reason or "before_dvl_history")
         k = nodes[i - 1]
@@ -1374,15 +1817,7 @@ class Navigator:
             p = (p[0], p[1], depth)
             P[2] = P[5] = P[6] = P[7] = 0.0
             P[8] = self.config.depth_sigma_m**2
-        altitude, alt_source, alt_sigma = None, "none", None
-        for source in self.config.altitude_priority:
-            altitude = self._alt[source].at(t, self._aux_ns)
-            if altitude is not None:
-                alt_source = source
-                if source == "dvl":
-                    alt_sigma = self._alt_sigma.at(t, self._aux_ns)
-                    alt_sigma = alt_sigma if alt_sigma is not None and math.isfinite(alt_sigma) else None
-                break
+        altitude, alt_source, alt_sigma = self._altitude_at(t)
         if R is None:
             roll = pitch = yaw = math.nan
             R_arr = np.full((3, 3), math.nan)
@@ -1413,7 +1848,73 @@ class Navigator:
             bottom_lock=k.lock,
             distance_travelled_m=dist,
             altitude_sigma_m=alt_sigma,
+            velocity_source=k.vsrc if valid_v else "none",
         )
+
+    def _altitude_at(self, t: int) -> tuple[float | None, str, float | None]:
+        """``(altitude_m, source, sigma_m)`` at ``t`` by ``altitude_priority``."""
+        for source in self.config.altitude_priority:
+            altitude = self._alt[source].at(t, self._aux_ns)
+            if altitude is not None:
+                alt_sigma = None
+                if source == "dvl":
+                    alt_sigma = self._alt_sigma.at(t, self._aux_ns)
+                    alt_sigma = alt_sigma if alt_sigma is not None and math.isfinite(alt_sigma) else None
+                return altitude, source, alt_sigma
+        return None, "none", None
+
+    def _track_state(self, t, R, omega, rates_source, extrap_s, reason) -> NavState | None:
+        """The state from fixes alone (:class:`~.filters.FixTrack`, see there for the numbers), or None
+        where the track does not reach ``t`` (before its first fix). The depth is the depth sensor's (NaN,
+        its variance NaN, without one: fixes are horizontal); the velocity is the chord's between the
+        fixes around ``t`` (vertical unknown: 0 with variance ``max_speed_mps²``), valid from the second
+        fix on; past the newest fix by more than ``nav_tolerance_s`` the state is invalid
+        (``fix_silent``)."""
+        r = self._track.at(t)
+        if r is None:
+            return None
+        cfg = self.config
+        p2, P2, v2, Pv2, dist, known, tau = r
+        extrapolated = extrap_s > 0.0 or tau > 0.0
+        extrap_s = max(extrap_s, tau)
+        if reason is None and tau * 1e9 > self._tol_ns:
+            reason = "fix_silent"
+        P = np.full((3, 3), math.nan)
+        P[0:2, 0:2] = P2
+        P[0:2, 2] = P[2, 0:2] = 0.0
+        if reason is None and horizontal_sigma_m(P.ravel().tolist()) > cfg.max_position_sigma_m:
+            reason = "position_sigma"
+        depth = self._depth.at(t, self._aux_ns)
+        z = math.nan
+        if depth is not None:
+            z = depth
+            P[2, 2] = cfg.depth_sigma_m**2
+        Pw = np.zeros((3, 3))
+        Pw[0:2, 0:2] = Pv2
+        Pw[2, 2] = cfg.max_speed_mps**2
+        if R is None:
+            roll = pitch = yaw = math.nan
+            R_arr = np.full((3, 3), math.nan)
+            vb = np.zeros(3)
+            Pv = np.full((3, 3), math.nan)
+        else:
+            roll, pitch, yaw = g.euler_zyx_fast(R)
+            R_arr = np.array(R).reshape(3, 3)
+            vb = R_arr.T @ np.array([v2[0], v2[1], 0.0]) if known else np.zeros(3)
+            Pv = R_arr.T @ Pw @ R_arr  # body: Rᵀ Σ_w R
+        altitude, alt_source, alt_sigma = self._altitude_at(t)
+        valid_v = bool(known and R is not None)
+        return NavState(
+            stamp_ns=t, valid=reason is None, invalid_reason=reason,
+            extrapolated=extrapolated, extrapolated_s=extrap_s,
+            position_ned=np.array([p2[0], p2[1], z]), position_cov=P,
+            roll=roll, pitch=pitch, yaw=yaw, R_world_body=R_arr, omega_body=np.array(omega),
+            rates_source=rates_source, velocity_body=np.asarray(vb, float), velocity_valid=valid_v,
+            velocity_cov=Pv, altitude_m=altitude, altitude_source=alt_source,
+            depth_m=depth, depth_source="depth_sensor" if depth is not None else "none",
+            bottom_lock=False, distance_travelled_m=float(dist), altitude_sigma_m=alt_sigma,
+            velocity_source="fixes" if valid_v else "none",
+        )  # fmt: skip
 
     def _add_source_errors(
         self, P: list[float], k: _Node, p: g.Vec3, tau: float, v: g.Vec3, R, dist: float
@@ -1427,6 +1928,12 @@ class Navigator:
             P[1] += ne
             P[3] += ne
             P[4] += ee
+        if k.xab:  # the fixes' correlation of the two (see _fix_update): Var(a + b) = A + B + C + Cᵀ
+            c = k.xab
+            P[0] += 2.0 * c[0]
+            P[1] += c[1] + c[2]
+            P[3] += c[1] + c[2]
+            P[4] += 2.0 * c[3]
         # a clock offset δt places the ping δt along the track: δp = -v δt
         c = self._clock_var
         P[0] += c * v[0] * v[0]

@@ -24,12 +24,13 @@ filter's mean to second order in Δt.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
-__all__ = ["VelocityFilter", "PositionCovarianceModel", "SeafloorTracker", "SourceErrorModel"]
+__all__ = ["FixTrack", "VelocityFilter", "PositionCovarianceModel", "SeafloorTracker", "SourceErrorModel"]
 
 
 @dataclass(slots=True)
@@ -394,3 +395,124 @@ class SourceErrorModel:
         ne = P[1] + ge_e + gf_n + gxg_ne + q * un * ue
         ee = P[5] + 2.0 * gf_e + gxg_ee + q * ue * ue
         return nn, ne, ee
+
+
+class FixTrack:
+    """Navigation from position fixes alone (no velocity source at all): a constant-velocity Kalman filter
+    on the horizontal ``x = [n, e, v_n, v_e]`` (world NED, m and m/s), one node per accepted fix.
+
+    Model (the textbook white-noise-acceleration one): between fixes ``Δt`` apart::
+
+        F = [[I, Δt·I], [0, I]],   Q = q·[[Δt³/3·I, Δt²/2·I], [Δt²/2·I, Δt·I]]
+        H = [I, 0],  z = the fix's local (north, east),  R = σ_fix²·I
+
+    ``q`` (m²/s³): white-acceleration density (``NavigatorConfig.fix_process_noise``). The first fix
+    gives the position (covariance ``R``) and a velocity of ``unknown_velocity_sigma_mps`` (the vehicle's
+    top speed): the second fix then gives the velocity, ``(z_2 - z_1)/Δt``, with ``2σ²/Δt²``.
+
+    Between two nodes ``i`` and ``i+1`` (``T`` apart, fraction ``a`` of the way) the state is the
+    *interpolation* of the two filtered positions, ``p = (1-a)·p_i + a·p_{i+1}``, and of their filtered
+    velocities likewise (not the chord's ``(p_{i+1} - p_i)/T``: that has the positions' noise over ``T``,
+    1.5 m/s for 1 m fixes a second apart, where the filter's velocity has a tenth of it). Covariances
+    (:meth:`at`)::
+
+        P(a) = (1-a)·P_i + a·P_{i+1} + q·T³·a²(1-a)²/3·I
+
+    The first two terms bound the variance of the interpolated estimate whatever the correlation of the
+    two nodes' errors (convexity: ``((1-a)σ_i + aσ_{i+1})² <= (1-a)σ_i² + aσ_{i+1}²``); the last is
+    what the vehicle's own wander adds between fixes: for velocity a random walk of density ``q``, the
+    deviation of the path from its chord at ``aT`` has exactly this variance (``x(t) = ∫W``,
+    ``Var[x(aT) - a·x(T)] = qT³(a³/3 - a(a² - a³/3) + a²/3) = qT³a²(1-a)²/3``). The velocity's likewise:
+    ``(1-a)·Pv_i + a·Pv_{i+1} + q·T·a(1-a)·I``, the last the Brownian bridge's variance of a random walk
+    between two known ends. Past the newest node the state is the filter's prediction (``F P Fᵀ + Q``).
+    """
+
+    def __init__(self, q: float, unknown_velocity_sigma_mps: float) -> None:
+        self.q = float(q)
+        self.vel_var0 = float(unknown_velocity_sigma_mps) ** 2
+        self.t: list[int] = []  # stamps (ns) of the nodes
+        self.x: list[np.ndarray] = []  # (4,) each
+        self.P: list[np.ndarray] = []  # (4, 4) each
+        self.dist: list[float] = []  # chord path length (m) at each node
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def clear(self) -> None:
+        self.t, self.x, self.P, self.dist = [], [], [], []
+
+    def predict(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(x, P)`` of the newest node predicted to ``t_ns`` (at or after it)."""
+        dt = max((t_ns - self.t[-1]) * 1e-9, 0.0)
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        q = self.q
+        Q = np.zeros((4, 4))
+        Q[0:2, 0:2] = np.eye(2) * (q * dt**3 / 3.0)
+        Q[0:2, 2:4] = Q[2:4, 0:2] = np.eye(2) * (q * dt**2 / 2.0)
+        Q[2:4, 2:4] = np.eye(2) * (q * dt)
+        return F @ self.x[-1], F @ self.P[-1] @ F.T + Q
+
+    def innovation(self, t_ns: int, z: np.ndarray, sigma_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(ν, S)`` of a fix ``z`` (2,) (m) of 1-σ ``sigma_m`` at ``t_ns``: ``ν = z - Hx⁻``,
+        ``S = HP⁻Hᵀ + R``."""
+        x, P = self.predict(t_ns)
+        return np.asarray(z, float) - x[0:2], P[0:2, 0:2] + np.eye(2) * float(sigma_m) ** 2
+
+    def add(self, t_ns: int, z: np.ndarray, sigma_m: float) -> None:
+        """Fuse a fix ``z`` (2,) (north, east, m) of 1-σ ``sigma_m`` at ``t_ns`` (after the newest node)."""
+        z = np.asarray(z, float).reshape(2)
+        R = np.eye(2) * float(sigma_m) ** 2
+        if not self.t:
+            x = np.array([z[0], z[1], 0.0, 0.0])
+            P = np.diag([R[0, 0], R[1, 1], self.vel_var0, self.vel_var0])
+            self._push(t_ns, x, P, 0.0)
+            return
+        x, P = self.predict(t_ns)
+        H = np.hstack([np.eye(2), np.zeros((2, 2))])
+        S = H @ P @ H.T + R  # S = HPHᵀ + R
+        K = np.linalg.solve(S, H @ P).T  # K = PHᵀS⁻¹
+        x = x + K @ (z - H @ x)
+        I_KH = np.eye(4) - K @ H
+        P = I_KH @ P @ I_KH.T + K @ R @ K.T  # Joseph form
+        step = float(np.hypot(*(x[0:2] - self.x[-1][0:2])))
+        self._push(t_ns, x, 0.5 * (P + P.T), self.dist[-1] + step)
+
+    def _push(self, t_ns: int, x: np.ndarray, P: np.ndarray, dist: float) -> None:
+        self.t.append(int(t_ns))
+        self.x.append(x)
+        self.P.append(P)
+        self.dist.append(dist)
+
+    def trim(self, keep_from_ns: int) -> None:
+        k = min(bisect.bisect_left(self.t, keep_from_ns), len(self.t) - 2)
+        if k >= 64:
+            del self.t[:k], self.x[:k], self.P[:k], self.dist[:k]
+
+    def at(self, t_ns: int):
+        """``(p (2,), P_pp (2, 2), v (2,), P_vv (2, 2), distance_m, velocity_known, seconds past the newest
+        node)`` at ``t_ns``, or None before the first node (see the class docstring)."""
+        ts = self.t
+        i = bisect.bisect_right(ts, t_ns)
+        if i == 0:
+            return None
+        n = len(ts)
+        known = n >= 2
+        if i < n:
+            x0, x1, P0, P1 = self.x[i - 1], self.x[i], self.P[i - 1], self.P[i]
+            T = (ts[i] - ts[i - 1]) * 1e-9
+            a = (t_ns - ts[i - 1]) * 1e-9 / T
+            p = (1.0 - a) * x0[0:2] + a * x1[0:2]
+            P = (
+                (1.0 - a) * P0[0:2, 0:2]
+                + a * P1[0:2, 0:2]
+                + np.eye(2) * (self.q * T**3 * (a * (1 - a)) ** 2 / 3)
+            )
+            v = (1.0 - a) * x0[2:4] + a * x1[2:4]
+            Pv = (1.0 - a) * P0[2:4, 2:4] + a * P1[2:4, 2:4] + np.eye(2) * (self.q * T * a * (1.0 - a))
+            dist = self.dist[i - 1] + a * (self.dist[i] - self.dist[i - 1])
+            return p, P, v, Pv, dist, True, 0.0
+        x, P = self.predict(t_ns)
+        tau = (t_ns - ts[-1]) * 1e-9
+        dist = self.dist[-1] + tau * float(np.hypot(x[2], x[3])) if known else self.dist[-1]
+        return x[0:2], P[0:2, 0:2], x[2:4], P[2:4, 2:4], dist, known, tau

@@ -1,0 +1,267 @@
+"""Position fixes: the geodetic origin, Kalman updates of the dead-reckoned position, outliers, and
+navigation from fixes alone.
+
+Expected positions come from :class:`~services.common.geodesy.GeoOrigin` (pyproj) and closed-form
+tracks; the filter's steady state from scipy's discrete Riccati solver, not from the navigator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import solve_discrete_are
+
+from services.common.geodesy import GeoOrigin
+from services.navigation.core import Navigator, NavigatorConfig, NavInputError
+
+T0 = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z
+S = 1_000_000_000
+ATT_NS = 50_000_000
+HOME = GeoOrigin(43.2951, 5.3739)  # off Marseille
+
+
+def _fix(nav: Navigator, t_ns: int, north: float, east: float, sigma: float, origin: GeoOrigin = HOME):
+    lat, lon = origin.to_geodetic(north, east)
+    return nav.add_position_fix(T0 + t_ns, float(lat), float(lon), sigma)
+
+
+def _attitude(nav: Navigator, seconds: float, yaw=lambda t: 0.0) -> None:
+    for i in range(int(seconds * S / ATT_NS) + 1):
+        nav.add_attitude(T0 + i * ATT_NS, 0.0, 0.0, yaw(i * ATT_NS / S))
+
+
+def test_the_first_fix_is_the_origin_and_a_later_one_lands_where_geoorigin_puts_it():
+    nav = Navigator(NavigatorConfig())
+    _attitude(nav, 20.0)
+    assert nav.origin is None and nav.state_at(T0).origin_lat_deg is None
+    assert _fix(nav, 0, 0.0, 0.0, 1.0) == "origin"
+    assert (nav.origin.lat_deg, nav.origin.lon_deg) == pytest.approx((HOME.lat_deg, HOME.lon_deg), abs=1e-12)
+    assert nav.origin_source == "fix"
+    # a fix 10 s later, 30 m north-east, far more precise than what 10 s at up to 5 m/s allow: the
+    # position is the fix, at the local north/east an independent GeoOrigin gives for its lat/lon
+    lat, lon = HOME.to_geodetic(21.2, 21.2)
+    assert nav.add_position_fix(T0 + 10 * S, float(lat), float(lon), 0.01) == "updated"
+    n, e = GeoOrigin(HOME.lat_deg, HOME.lon_deg).to_local(float(lat), float(lon))
+    s = nav.state_at(T0 + 10 * S)
+    np.testing.assert_allclose(s.position_ned[:2], [float(n), float(e)], atol=1e-3)
+    assert (s.origin_lat_deg, s.origin_lon_deg) == (nav.origin.lat_deg, nav.origin.lon_deg)
+
+
+def test_a_first_fix_after_the_chain_moved_places_the_origin_under_the_chain_not_at_the_fix():
+    """200 m of dead reckoning north-east, then the first fix: the frame the chain (and a map built in it)
+    uses does not move; the origin is where (0, 0) of that frame is on the Earth."""
+    nav = Navigator(NavigatorConfig())
+    for i in range(int(100 * S / ATT_NS) + 1):
+        t_ns = i * ATT_NS
+        nav.add_attitude(T0 + t_ns, 0.0, 0.0, math.radians(45.0))
+        if t_ns % (200 * 10**6) == 0:
+            nav.add_ground_velocity(T0 + t_ns, [2.0, 0.0, 0.0], frame="body", velocity_cov=np.eye(3) * 1e-8)
+    p = nav.state_at(T0 + 100 * S).position_ned[:2]
+    np.testing.assert_allclose(p, [200 / math.sqrt(2)] * 2, atol=1e-3)
+    lat, lon = 43.5, 5.5
+    assert nav.add_position_fix(T0 + 100 * S, lat, lon, 2.0) == "origin"
+    n, e = GeoOrigin(nav.origin.lat_deg, nav.origin.lon_deg).to_local(lat, lon)
+    np.testing.assert_allclose([float(n), float(e)], p, atol=1e-3)
+    assert abs(nav.origin.lat_deg - lat) > 1e-3  # 141 m south of the fix: not the fix
+    s = nav.state_at(T0 + 100 * S)
+    np.testing.assert_allclose(s.position_ned[:2], p, atol=1e-6)
+    # the fix is what places the frame on the Earth: the position is known as well as it, no better
+    assert math.sqrt(s.position_cov[0, 0]) == pytest.approx(2.0, rel=0.01)
+
+
+def test_a_declared_origin_is_kept_and_the_first_fix_sets_the_start_in_it():
+    cfg = NavigatorConfig(origin_lat_deg=HOME.lat_deg, origin_lon_deg=HOME.lon_deg)
+    nav = Navigator(cfg)
+    assert nav.origin_source == "config" and nav.state_at(T0).origin_lat_deg == HOME.lat_deg
+    _attitude(nav, 5.0)
+    assert _fix(nav, 0, -120.0, 35.0, 0.5) == "updated"  # not 'origin': the settings gave it
+    assert (nav.origin.lat_deg, nav.origin.lon_deg) == (HOME.lat_deg, HOME.lon_deg)
+    s = nav.state_at(T0)
+    np.testing.assert_allclose(s.position_ned[:2], [-120.0, 35.0], atol=1e-3)
+
+
+def test_origin_settings_come_in_pairs():
+    with pytest.raises(ValueError, match="together"):
+        NavigatorConfig(origin_lat_deg=43.0)
+
+
+def test_an_outlier_fix_is_rejected_counted_and_changes_nothing():
+    nav = Navigator(NavigatorConfig())
+    _attitude(nav, 12.0)
+    for k in range(10):
+        _fix(nav, k * S, 1.0 * k, 0.0, 0.5)
+    before = nav.state_at(T0 + 10 * S + S // 2)
+    sigma = math.sqrt(before.position_cov[0, 0])
+    with pytest.raises(NavInputError) as e:
+        _fix(nav, 10 * S, 10.0 + 30.0, 0.0, 0.5)  # 30 m off at a σ of about 1 m
+    assert (e.value.stream, e.value.reason) == ("position", "outlier")
+    assert "σ from the predicted position" in str(e.value)
+    assert nav.rejections_by_stream[("position", "outlier")] == 1
+    after = nav.state_at(T0 + 10 * S + S // 2)
+    np.testing.assert_array_equal(after.position_ned[:2], before.position_ned[:2])
+    # one within the gate still counts: 3 σ of the innovation (σ_pred and the fix's in quadrature)
+    s_inn = math.hypot(sigma, 0.5)
+    assert _fix(nav, 11 * S, 11.0 + 3.0 * s_inn, 0.0, 0.5) == "updated"
+
+
+def test_consecutive_outliers_reanchor_the_position_at_the_fixes():
+    nav = Navigator(NavigatorConfig(fix_reanchor_after=3))
+    _attitude(nav, 12.0)
+    for k in range(4):
+        _fix(nav, k * S, 0.0, 0.0, 0.5)
+    for k in range(4, 7):
+        with pytest.raises(NavInputError):
+            _fix(nav, k * S, 500.0, 0.0, 0.5)
+    assert _fix(nav, 7 * S, 500.0, 0.0, 0.5) == "reanchored"
+    assert nav.events["fix_reanchor"] == 1
+    np.testing.assert_allclose(nav.state_at(T0 + 7 * S).position_ned[:2], [500.0, 0.0], atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("args", "reason"),
+    [
+        ((math.nan, 5.0, 1.0), "non_finite"),
+        ((43.0, math.inf, 1.0), "non_finite"),
+        ((95.0, 5.0, 1.0), "out_of_range"),
+        ((43.0, 5.0, 0.0), "out_of_range"),
+        ((43.0, "5", 1.0), "bad_value"),
+    ],
+)
+def test_a_bad_fix_is_rejected_by_reason(args, reason):
+    nav = Navigator(NavigatorConfig())
+    with pytest.raises(NavInputError) as e:
+        nav.add_position_fix(T0, *args)
+    assert (e.value.stream, e.value.reason) == ("position", reason)
+    assert nav.origin is None and nav.accepted["position"] == 0
+
+
+def test_a_duplicate_fix_stamp_is_rejected():
+    nav = Navigator(NavigatorConfig())
+    _attitude(nav, 1.0)
+    _fix(nav, 0, 0.0, 0.0, 1.0)
+    with pytest.raises(NavInputError) as e:
+        _fix(nav, 0, 0.0, 0.0, 1.0)
+    assert e.value.reason == "duplicate_stamp"
+
+
+def _circle(t: np.ndarray, r: float, speed: float):
+    w = speed / r
+    return np.stack([r * np.sin(w * t), r * (1.0 - np.cos(w * t))], axis=-1)
+
+
+def test_fixes_alone_on_a_circle_shrink_the_error_as_the_steady_state_filter_says():
+    """Fixes at 1 Hz, σ 2 m, on a 60 m circle at 1 m/s, and nothing else but attitude. The constant-velocity
+    filter's steady-state position σ at a fix is the discrete Riccati equation's (scipy) for
+    F = [[1, T], [0, 1]], Q = q·[[T³/3, T²/2], [T²/2, T]], H = [1, 0], R = σ²: the navigator's own σ
+    equals it, the error at the fixes shrinks to it (well below the fix's 2 m), and between the fixes
+    the reported σ covers the error."""
+    sigma, T, q = 2.0, 1.0, 0.01
+    r, speed = 60.0, 1.0
+    nav = Navigator(NavigatorConfig(fix_process_noise=q, history_s=1000.0))
+    seconds = 400
+    _attitude(nav, seconds, yaw=lambda t: math.remainder((speed / r) * t, 2 * math.pi))
+    rng = np.random.default_rng(7)
+    t_fix = np.arange(0, seconds + 1, T)
+    truth = _circle(t_fix, r, speed)
+    for k, t in enumerate(t_fix):
+        noisy = truth[k] + rng.normal(0.0, sigma, 2)
+        _fix(nav, int(t * S), float(noisy[0]), float(noisy[1]), sigma)
+    F = np.array([[1.0, T], [0.0, 1.0]])
+    Q = q * np.array([[T**3 / 3, T**2 / 2], [T**2 / 2, T]])
+    H = np.array([[1.0, 0.0]])
+    P_prior = solve_discrete_are(F.T, H.T, Q, np.array([[sigma**2]]))
+    P_post = P_prior - P_prior @ H.T @ np.linalg.inv(H @ P_prior @ H.T + sigma**2) @ H @ P_prior
+    sigma_ss = math.sqrt(P_post[0, 0])
+    assert sigma_ss < 0.6 * sigma  # the shrinkage this test is about: 1.07 m from 2 m fixes
+    warm = t_fix > 60
+    err_fix, sig_fix = [], []
+    for t, p in zip(t_fix[warm], truth[warm], strict=True):
+        s = nav.state_at(T0 + int(t * S))
+        assert s.valid and s.velocity_source == "fixes"
+        err_fix.append(s.position_ned[:2] - p)
+        sig_fix.append(math.sqrt(s.position_cov[0, 0]))
+    assert np.median(sig_fix) == pytest.approx(sigma_ss, rel=0.01)
+    rms = float(np.sqrt(np.mean(np.square(err_fix))))  # per axis
+    print(f"steady-state σ {sigma_ss:.3f} m (Riccati), per-axis RMS error at the fixes {rms:.3f} m")
+    assert rms == pytest.approx(sigma_ss, rel=0.2)
+    # between the fixes: interpolated, its σ a bound; 2-D normalised error below the χ²(2) 99.9 % point
+    t_ping = np.arange(60.25, seconds - 1, 0.5)
+    p_true = _circle(t_ping, r, speed)
+    nees, dvs = [], []
+    for t, p in zip(t_ping, p_true, strict=True):
+        s = nav.state_at(T0 + int(t * S))
+        assert s.valid and not s.extrapolated
+        d = s.position_ned[:2] - p
+        nees.append(float(d @ np.linalg.solve(s.position_cov[:2, :2], d)))
+        # the velocity: the filter's, along the circle's tangent, within 4 σ of its reported covariance
+        dv = s.velocity_body[:2] - [speed, 0.0]  # the body moves along its own x on the circle
+        assert np.all(np.abs(dv) < 4.0 * np.sqrt(np.diag(s.velocity_cov)[:2])), (t, dv)
+        dvs.append(dv)
+    print(f"velocity RMS error between the fixes {np.sqrt(np.mean(np.square(dvs))):.3f} m/s per axis")
+    assert np.sqrt(np.mean(np.square(dvs))) < 0.25  # far better than the chord's 1.5 m/s
+    assert np.mean(np.array(nees) > 13.8) < 0.01
+    # consistent: a χ²(2)'s mean is 2; the circle's constant centripetal acceleration (0.017 m/s², not the
+    # white noise the model has) makes the filter lag a little, the interpolation's bound makes up for it
+    print(f"mean normalised squared error between the fixes {np.mean(nees):.2f} (χ²(2): 2)")
+    assert 1.0 < np.mean(nees) < 2.6
+
+
+def test_fixes_alone_past_the_last_fix_extrapolate_then_go_invalid():
+    nav = Navigator(NavigatorConfig(nav_tolerance_s=5.0))
+    _attitude(nav, 30.0)
+    for k in range(2, 10):
+        _fix(nav, k * S, 1.5 * k, 0.0, 0.5)
+    s = nav.state_at(T0 + 11 * S)  # 2 s after the last fix: predicted along the velocity
+    assert s.valid and s.extrapolated and s.extrapolated_s == pytest.approx(2.0)
+    assert s.position_ned[0] == pytest.approx(1.5 * (11 - 2), abs=0.3)  # the first fix (2 s) is (0, 0)
+    s2 = nav.state_at(T0 + 13 * S)
+    assert s2.position_cov[0, 0] > s.position_cov[0, 0]
+    assert nav.state_at(T0 + 15 * S).invalid_reason == "fix_silent"
+    assert nav.state_at(T0 + S).invalid_reason == "no_dvl"  # before the first fix: nothing
+
+
+def test_fixes_alone_with_a_coarse_sigma_are_invalid_by_max_position_sigma():
+    nav = Navigator(NavigatorConfig(max_position_sigma_m=20.0))
+    _attitude(nav, 5.0)
+    for k in range(5):
+        _fix(nav, k * S, 0.0, 0.0, 40.0)
+    s = nav.state_at(T0 + 4 * S)
+    assert not s.valid and s.invalid_reason == "position_sigma"
+
+
+def test_fixes_bound_the_drift_of_a_biased_ground_velocity_and_its_sigma_stays_honest():
+    """The GroundVelocity reads 5 % slow (0.95 m/s for a true 1 m/s north): alone, 20 m short after 400 s.
+    With 1 Hz fixes of σ 1 m the error stays near a metre, and the reported σ, with the scale error's
+    σ set to the bias's class (5 %), covers it (a scale error is a constant, so the covariance keeps its
+    coherent growth across the fixes: the Schmidt update of Navigator._fix_update)."""
+    nav = Navigator(NavigatorConfig(ground_velocity_scale_sigma_percent=5.0))
+    err = []
+    for i in range(int(400 * S / ATT_NS) + 1):
+        t_ns = i * ATT_NS
+        t = t_ns / S
+        nav.add_attitude(T0 + t_ns, 0.0, 0.0, 0.0)
+        if t_ns % (200 * 10**6) == 0:
+            nav.add_ground_velocity(T0 + t_ns, [0.95, 0.0, 0.0], frame="body")
+        if t_ns % S == 0:
+            truth = np.array([t, 0.0])
+            noisy = truth + np.random.default_rng(i).normal(0.0, 1.0, 2)
+            _fix(nav, t_ns, float(noisy[0]), float(noisy[1]), 1.0)
+            if t > 100:
+                s = nav.state_at(T0 + t_ns)
+                assert s.valid and s.velocity_source == "velocity"
+                err.append((s.position_ned[0] - t) / math.sqrt(s.position_cov[0, 0]))
+    assert nav.accepted["position"] == 401 and not nav.rejections
+    err = np.array(err)
+    print(
+        f"normalised along-track error at the fixes: mean {err.mean():.2f}, max |·| {np.abs(err).max():.2f}"
+    )
+    assert np.abs(err).max() < 4.0 and float(np.sqrt(np.mean(err**2))) < 2.0
+    # without the fixes, the same velocity alone: 5 % of 400 m short
+    alone = Navigator(NavigatorConfig())
+    for i in range(int(400 * S / ATT_NS) + 1):
+        alone.add_attitude(T0 + i * ATT_NS, 0.0, 0.0, 0.0)
+        if i % 4 == 0:
+            alone.add_ground_velocity(T0 + i * ATT_NS, [0.95, 0.0, 0.0], frame="body")
+    assert alone.state_at(T0 + 400 * S).position_ned[0] == pytest.approx(380.0, abs=0.01)
