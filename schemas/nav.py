@@ -159,3 +159,14 @@ class NavState(Message):
     depth_m: float | None = Field(None, description="Depth below the surface (m), None if unknown.")
     bottom_lock: bool = Field(description="DVL bottom lock at the ping.")
     distance_travelled_m: float = Field(ge=0, description="Path length dead-reckoned since start (m).")
+    origin_lat_deg: float | None = Field(
+        None,
+        ge=-90,
+        le=90,
+        description="Latitude (deg, WGS 84) of the world frame's (0, 0): declared in the settings or set by "
+        "navigation's first accepted position fix; None until one is known (the frame is then local only). "
+        "Last fields, optional: a payload written before they existed decodes with None.",
+    )
+    origin_lon_deg: float | None = Field(
+        None, ge=-180, le=180, description="Longitude (deg, WGS 84) of the origin, with origin_lat_deg."
+    )

@@ -160,6 +160,8 @@ def nav_state(draw):
         depth_m=draw(st.none() | finite),
         bottom_lock=draw(st.booleans()),
         distance_travelled_m=draw(st.floats(0, 1e5)),
+        origin_lat_deg=draw(st.none() | st.floats(-90, 90)),
+        origin_lon_deg=draw(st.none() | st.floats(-180, 180)),
     )
 
 

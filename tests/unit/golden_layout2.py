@@ -132,6 +132,8 @@ def golden_messages() -> dict[type[S.Message], S.Message]:
         depth_m=35.25,
         bottom_lock=False,
         distance_travelled_m=1234.5,
+        origin_lat_deg=43.2951,
+        origin_lon_deg=5.3739,
     )
     build(
         S.Detections,
