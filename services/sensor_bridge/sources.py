@@ -342,7 +342,9 @@ class FixedMountSource:
     Before each sonar frame, at its stamp: an Attitude of the mount; with a fixed position a PositionFix
     and a zero GroundVelocity (earth frame, the mount does not move); with a fixed depth a Depth. The
     inner source's messages on those topics are dropped (its attitude is no longer the vehicle's: the
-    mount's is declared). ``mount.tilt_deg``, where given, replaces every frame's tilt (positive down).
+    mount's is declared). ``mount.tilt_deg``, where given, replaces every frame's tilt (positive down):
+    give it for an ARIS file without ``SonarTilt`` whose compass stood in for the vehicle, as the reader
+    then reports the tilt 0 (the head was the body).
     """
 
     # 1-σ of the zero velocity of a fixed mount (m/s): it does not move, up to a pole's sway

@@ -23,7 +23,8 @@ What goes into the file, and from where (never the ground truth, except where no
 * **Sampling** (``nav_sampling``): ``'hold'`` (default) puts in each frame the newest sample of each
   sensor delivered by the ping (sample time + the sensor's latency <= the ping), as an ARIS's header
   update does, so the header lags by up to a sample period; ``'interpolate'`` interpolates each sensor's
-  samples linearly to the ping's time (an ideal, latency-free integration).
+  samples linearly to the ping's time (an ideal, latency-free integration). Either way the header is
+  stamped by the sonar's clock: a sensor's own clock offset (realism) does not reach the file.
 * **Latitude/Longitude**: the simulator has no position sensor, so a GNSS/USBL-like one is made here:
   fixes at ``position_rate_hz`` of the **true** body position plus white horizontal noise of
   ``position_sigma_m`` per axis (its own random stream, ``SeedSequence(seed, spawn_key=(100,))``),
