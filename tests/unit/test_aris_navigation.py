@@ -287,3 +287,16 @@ def test_a_frames_navigation_goes_out_before_it_and_a_cut_file_ends_with_its_las
         for topic, _ in FileSource(str(cut)).messages():
             got.append(topic)
     assert got == ["nav/attitude", "nav/depth", "sonar/frame"] * 2
+
+
+def test_a_platform_heading_alone_replaces_the_compass_heading(tmp_path):
+    """Heading from the vehicle, no platform pitch or roll: the compass gives roll and pitch (the mount
+    removed), the platform its heading, whatever the head's magnetic compass says (10 deg off here)."""
+    cr, cp, ch = head_euler_deg(3.0, 4.0, 200.0, 20.0)
+    nav = dict(Heading=200.0, CompassRoll=cr, CompassPitch=cp, CompassHeading=ch - 10.0, SonarTilt=-20.0)
+    write(tmp_path / "heading.aris", [nav] * 2)
+    assert scan_aris_navigation(tmp_path / "heading.aris").attitude_source == "compass"
+    (a, _) = by_topic(tmp_path / "heading.aris")["nav/attitude"]
+    assert math.degrees(a.yaw_rad) % 360.0 == pytest.approx(200.0, abs=1e-4)
+    assert math.degrees(a.pitch_rad) == pytest.approx(4.0, abs=1e-4)
+    assert math.degrees(a.roll_rad) == pytest.approx(3.0, abs=1e-4)
