@@ -35,7 +35,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["ElevationPattern", "KNOWN_PATTERNS", "pattern", "pattern_for_device"]
+__all__ = ["ElevationPattern", "KNOWN_PATTERNS", "model_key", "pattern", "pattern_for_device"]
 
 #: Elevations sampled per nominal half width in :meth:`ElevationPattern.detection_elevation`'s table
 _TABLE_PER_HALF_WIDTH = 2000
@@ -143,6 +143,17 @@ def pattern(shape: str, edge_db: float, pedestal_db: float | None) -> ElevationP
     return ElevationPattern(shape=shape, edge_db=edge_db, pedestal_db=pedestal_db)
 
 
+def model_key(device: str) -> str:
+    """A sonar model's name as the pattern tables know it: lower case, letters and digits only, so that a
+    reader's "ARIS 3000" (its SDK's name) and a profile's "aris3000" are one model."""
+    return "".join(ch for ch in device.lower() if ch.isalnum())
+
+
 def pattern_for_device(device: str, patterns: dict[str, ElevationPattern] | None = None):
-    """The pattern of sonar model ``device`` from ``patterns`` (default :data:`KNOWN_PATTERNS`), or None."""
-    return (KNOWN_PATTERNS if patterns is None else patterns).get(device)
+    """The pattern of sonar model ``device`` from ``patterns`` (default :data:`KNOWN_PATTERNS`), or None:
+    the entry of that exact name, else the one whose :func:`model_key` is the device's."""
+    table = KNOWN_PATTERNS if patterns is None else patterns
+    if device in table:
+        return table[device]
+    want = model_key(device)
+    return next((p for name, p in table.items() if model_key(name) == want), None)

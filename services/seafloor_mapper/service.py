@@ -27,7 +27,7 @@ from schemas.mapping import MapGrid, MapPoints, MapSummary, ScanLine
 from schemas.nav import NavState
 from schemas.sonar import SonarFrame
 
-from ..common.beampattern import KNOWN_PATTERNS, ElevationPattern
+from ..common.beampattern import KNOWN_PATTERNS, ElevationPattern, pattern_for_device
 from ..common.config import ServiceSettings
 from ..common.geometry import SonarMount, rotation_zyx
 from ..common.heightgrid import HeightGrid, coarsen_grid
@@ -220,7 +220,7 @@ class MapperService(Service):
 
     def _pattern(self, device: str) -> ElevationPattern | None:
         """The frame's sonar's vertical pattern, or None (hard edge) for a model the settings lack."""
-        pattern = self.settings.elevation_patterns.get(device)
+        pattern = pattern_for_device(device, self.settings.elevation_patterns)
         if pattern is None and device not in self.unknown_patterns:
             self.unknown_patterns.add(device)  # mapped all the same: its health's stats count it
             self.log.warning(

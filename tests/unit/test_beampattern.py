@@ -178,3 +178,14 @@ def test_a_hard_pattern_changes_nothing():
     b = extract_scanline(*args, H_S, elevation_pattern=ElevationPattern(shape="hard"))
     np.testing.assert_array_equal(a.heights_m, b.heights_m)
     np.testing.assert_array_equal(a.points_ned, b.points_ned)
+
+
+def test_a_readers_model_name_finds_the_profiles_pattern():
+    from services.common.beampattern import KNOWN_PATTERNS, model_key, pattern_for_device
+
+    assert model_key("ARIS 3000") == model_key("aris3000") == "aris3000"
+    assert pattern_for_device("ARIS 3000") is KNOWN_PATTERNS["aris3000"]
+    assert pattern_for_device("Oculus M1200d") is KNOWN_PATTERNS["oculus-m1200d"]
+    assert pattern_for_device("ARIS 1800") is None  # no pattern of that model: the mapper says so
+    mine = {"ARIS 3000": KNOWN_PATTERNS["didson"]}
+    assert pattern_for_device("ARIS 3000", mine) is KNOWN_PATTERNS["didson"]  # an exact name wins
