@@ -512,9 +512,20 @@ class NavSnapshot:
     last_velocity_ns: int
     distance_m: float
     covariance: tuple[float, ...]
+    origin_lat_deg: float | None = None
+    """The geodetic origin of the frame ``position_ned`` is in (deg, WGS 84), None when none was known:
+    a resumed navigator keeps it, so that its first fix does not put (0, 0) somewhere else."""
+    origin_lon_deg: float | None = None
 
     def check(self) -> NavSnapshot:
         """``self`` if it can be resumed from, else ValueError naming the field."""
+        if (self.origin_lat_deg is None) != (self.origin_lon_deg is None):
+            raise ValueError("origin_lat_deg and origin_lon_deg must both be given, or neither")
+        if self.origin_lat_deg is not None:
+            for name, v, lim in (("origin_lat_deg", self.origin_lat_deg, 90.0),
+                                 ("origin_lon_deg", self.origin_lon_deg, 180.0)):  # fmt: skip
+                if isinstance(v, bool) or not isinstance(v, int | float) or not -lim <= v <= lim:
+                    raise ValueError(f"{name} must be an angle in [-{lim}, {lim}] deg, got {v!r}")
         if isinstance(self.stamp_ns, bool) or not isinstance(self.stamp_ns, int) or self.stamp_ns < 0:
             raise ValueError(f"stamp_ns must be a non-negative integer (ns), got {self.stamp_ns!r}")
         if isinstance(self.last_velocity_ns, bool) or not isinstance(self.last_velocity_ns, int):
@@ -721,6 +732,7 @@ class _Node:
     src: tuple = ()  # SourceErrorModel covariance at the node (16 floats; see filters.SourceErrorModel)
     vsrc: str = "none"  # where v_out came from: 'dvl' | 'velocity' (a GroundVelocity) | 'none'
     xab: tuple = ()  # cross-covariance (2×2 row-major, m²) of the filter's and the sources' horizontal δp
+    fix_only: bool = False  # put here by a fix, no velocity measured at it (yet: see _commit)
 
 
 # --------------------------------------------------------------------------------------------
@@ -1044,7 +1056,8 @@ class Navigator:
     def _check_behind_chain(self, stream: str, t: int, resynced: bool) -> None:
         """The chain's nodes are in time order, whichever stream made them (DVL, GroundVelocity, fix): a
         sample at or before the newest node (put there by another stream) cannot be integrated."""
-        if not resynced and self._nodes and t <= self._nodes[-1].t:
+        last = self._nodes[-1] if self._nodes else None
+        if not resynced and last is not None and (t < last.t or (t == last.t and not last.fix_only)):
             raise self._reject(
                 stream, "behind_chain", "stamp_ns", t,
                 f"at or before the dead-reckoning chain's newest node ({self._nodes[-1].t})",
@@ -1222,6 +1235,7 @@ class Navigator:
             k = self._nodes[-1]
             if t > k.t:
                 self._commit(t, R, None, None, k.lock, vsrc=k.vsrc)
+                self._nodes[-1].fix_only = True
             self._fix_update(y, sigma, anchor=outcome != "updated")
             self._trim_nodes(t - self._history_ns)
         else:
@@ -1431,6 +1445,8 @@ class Navigator:
             last_velocity_ns=k.t_good,
             distance_m=k.distance,
             covariance=tuple(self._folded_covariance(k).ravel().tolist()),
+            origin_lat_deg=None if self.origin is None else float(self.origin.lat_deg),
+            origin_lon_deg=None if self.origin is None else float(self.origin.lon_deg),
         )
 
     def _folded_covariance(self, k: _Node) -> np.ndarray:
@@ -1465,6 +1481,12 @@ class Navigator:
         if started or self._resume is not None:
             raise RuntimeError("Navigator.resume() must come before the first sample, and once")
         self._resume = snapshot.check()
+        if snapshot.origin_lat_deg is not None:
+            stored = GeoOrigin(float(snapshot.origin_lat_deg), float(snapshot.origin_lon_deg))
+            if self.origin is None:
+                self.origin, self.origin_source = stored, "resumed"
+            elif stored != self.origin:
+                self.events["resume_origin_differs"] += 1  # the declared one wins; say so
         self._resume_max_gap_ns = None if max_gap_s is None else int(max_gap_s * 1e9)
 
     def _start_from_resume(self, t: int) -> None:
@@ -1572,6 +1594,9 @@ class Navigator:
             )  # fmt: skip
             return
         k = self._nodes[-1]
+        if t == k.t and k.fix_only and z is not None:
+            self._fuse_at_fix_node(k, R, z, R_meas, lock, vsrc)
+            return
         q_coast = cfg.coast_process_noise
         if k.valid and t - k.t_good > self._hold_ns:
             # The hold runs out inside this step: commit the expiry, then carry on without velocity.
@@ -1634,6 +1659,20 @@ class Navigator:
         self._append_node(
             _Node(t, p, v_in, v_out, vb, speed_in, speed, R, valid, lock, t_good, dist, cov, src, vs, xab)
         )  # fmt: skip
+
+    def _fuse_at_fix_node(self, k: _Node, R: g.Mat3, z, R_meas, lock: bool, vsrc: str) -> None:
+        """A velocity stamped exactly at a fix that came first (a recording gives both per frame, in any
+        order): fuse it at the fix's node. The segment ending there keeps what it integrated; the velocity
+        leaving it is the one measured now, and the position the fix's."""
+        f = self._filter
+        f.update(z, R_meas)  # no time passed since the node: no prediction
+        vb = tuple(f.velocity_body.tolist())
+        k.v_out = g.mat3_apply(R, vb)
+        k.v_body = vb
+        k.speed_out = math.sqrt(vb[0] ** 2 + vb[1] ** 2 + vb[2] ** 2)
+        k.valid, k.lock, k.t_good, k.vsrc, k.fix_only = True, lock, k.t, vsrc, False
+        k.src = self._scale_for(k.src, vsrc)
+        k.cov = f.covariance_model(np.asarray(k.R).reshape(3, 3))
 
     def _scale_for(self, src: tuple, vsrc: str) -> tuple:
         """The error sources' covariance ``src`` with the scale factor of the velocity source ``vsrc``: the

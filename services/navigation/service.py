@@ -17,6 +17,17 @@ be invalid is not sent early: that ping gets its final state only. The consumers
 use the first state of a ping (:class:`~services.common.pingjoin.PingJoiner`; bench/README.md says
 why); a consumer that needs the interpolated state waits for the one with ``extrapolated`` False.
 
+Without a DVL (a recording's own navigation, an INS): ``nav/velocity`` (:class:`~schemas.nav.GroundVelocity`)
+dead-reckons as a DVL without beams would, and gives way to a DVL's bottom track while it has lock
+(``navigator.dvl_priority_s``); ``nav/position`` (:class:`~schemas.nav.PositionFix`) sets the geodetic
+origin (the first accepted fix, unless ``navigator.origin_lat_deg``/``origin_lon_deg`` declare one) and
+updates the position, or navigates alone (fixes only). DVL samples, GroundVelocity samples and fixes feed
+one chain in stamp order: each waits until attitude has passed its stamp, and until every other of those
+streams heard within ``hold_max_s`` has too (Zenoh keeps one key's order, not the order across keys),
+or for ``hold_max_s``. Every state carries the origin (``origin_lat_deg``/``origin_lon_deg``, None before
+one is known); ``Health.stats`` say per source what was taken and rejected, and which velocity the last
+state used (see :meth:`NavigationService.health`).
+
 Durable within a dive: after every ``state_every_dvl`` accepted DVL samples the newest dead-reckoning
 node goes to ``state_path`` (:mod:`services.navigation.store`, one SQLite row). A process that starts
 finds it there and, if it belongs to this dive (``dive_id``) and is at most ``resume_max_age_s`` old,
@@ -26,6 +37,7 @@ of starting from the origin; the log and ``Health.stats`` (``resume.*``) say whi
 
 from __future__ import annotations
 
+import bisect
 import time
 from collections import Counter, deque
 from pathlib import Path
@@ -33,16 +45,19 @@ from pathlib import Path
 import numpy as np
 from pydantic import Field
 
-from schemas.nav import Altitude, Attitude, Depth, DvlVelocity, NavState
+from schemas.nav import Altitude, Attitude, Depth, DvlVelocity, GroundVelocity, NavState, PositionFix
 from schemas.sonar import SonarFrame
 
 from ..common import geometry as g
 from ..common.config import ServiceSettings
 from ..common.service import Fifo, Ring, Service
-from .core import Navigator, NavigatorConfig, NavInputError
+from .core import STREAMS, VELOCITY_SOURCES, Navigator, NavigatorConfig, NavInputError
 from .store import NavStateStore, NavStateStoreError, decide_resume, format_stamp
 
 __all__ = ["NavigationSettings", "NavigationService", "beam_directions_in_body", "main"]
+
+CHAIN_STREAMS = ("dvl", "velocity", "position")
+"""The streams that feed the dead-reckoning chain, in the order they are fed at one stamp."""
 
 INSTRUMENT_FRAME_IDS = ("dvl", "instrument")
 """``frame_id`` values of a DvlVelocity whose beam unit vectors are in the DVL's instrument frame."""
@@ -124,11 +139,17 @@ class NavigationService(Service):
         self.pending: deque[list] = deque()
         self.early_states = 0  # extrapolated states sent at once (publish_now)
         self.final_states = 0  # states sent once navigation passed the ping (or at hold_max_s)
-        self.pending_dvl: deque[tuple[DvlVelocity, float]] = deque()
+        # chain inputs (DVL, GroundVelocity, PositionFix) in stamp order: [stamp, stream order, arrival
+        # number, stream, message, wall time received]
+        self.pending_chain: list[tuple] = []
+        self._arrivals = 0
+        self.chain_heard: dict[str, tuple[int, float]] = {}  # stream -> (newest stamp received, wall time)
+        self.velocity_states: Counter[str] = Counter()  # states published per velocity source
+        self.last_velocity_source = "none"
         self.pending_track: deque[tuple[int, float]] = deque()  # (DVL stamp_ns, wall time)
         self.invalid_states: Counter[str] = Counter()
         self.latest_depth = -1
-        self.latest = {"attitude": -1, "dvl": -1}
+        self.latest = {"attitude": -1, "dvl": -1, "velocity": -1, "position": -1}
         self.out_seq = 0
         self.store: NavStateStore | None = None
         self.state_writes = 0
@@ -142,6 +163,8 @@ class NavigationService(Service):
         self.pub = self.publisher("nav/state")
         self.subscribe("nav/attitude", self.on_attitude, Fifo())
         self.subscribe("nav/dvl", self.on_dvl, Fifo())
+        self.subscribe("nav/velocity", self.on_velocity, Fifo())
+        self.subscribe("nav/position", self.on_position, Fifo())
         self.subscribe("nav/depth", self.on_depth, Fifo())
         self.subscribe("nav/altitude", self.on_altitude, Fifo())
         self.subscribe("sonar/frame", self.on_frame, Ring(self.settings.sonar_ring))
@@ -222,8 +245,38 @@ class NavigationService(Service):
             self.store = None
 
     def health(self):
+        """``Health.stats`` (all floats), besides the durable state's and the resume's:
+
+        * ``source.<stream>.accepted``, ``source.<stream>.rejected`` and ``source.<stream>.rejected.<reason>``
+          for every stream of the core (``dvl``, ``velocity``, ``position``, ``attitude``, ``depth``,
+          ``altitude``; reasons as :class:`~services.navigation.core.NavInputError` says);
+          ``source.velocity.superseded_by_dvl``: GroundVelocity samples taken but not used, the DVL had lock.
+        * ``velocity_source.<src>``: 1.0 for the velocity source the last published state used, 0.0 for the
+          others (``dvl``, ``velocity``, ``fixes``, ``none``); ``states.velocity_source.<src>``: states
+          published per source.
+        * ``origin.known`` (1/0), ``origin.from_fix`` (1/0: the first fix set it, not the settings),
+          ``origin.lat_deg``, ``origin.lon_deg`` (only when known); ``fixes.reanchored``.
+        """
         h = super().health()
-        stats = {
+        core = self.core
+        stats = {}
+        for stream in STREAMS:
+            stats[f"source.{stream}.accepted"] = float(core.accepted[stream])
+            stats[f"source.{stream}.rejected"] = 0.0
+        for (stream, reason), n in core.rejections_by_stream.items():
+            stats[f"source.{stream}.rejected"] = stats.get(f"source.{stream}.rejected", 0.0) + n
+            stats[f"source.{stream}.rejected.{reason}"] = float(n)
+        stats["source.velocity.superseded_by_dvl"] = float(core.events["velocity_superseded_by_dvl"])
+        for src in VELOCITY_SOURCES:
+            stats[f"velocity_source.{src}"] = 1.0 if self.last_velocity_source == src else 0.0
+            stats[f"states.velocity_source.{src}"] = float(self.velocity_states[src])
+        stats["origin.known"] = 1.0 if core.origin is not None else 0.0
+        stats["origin.from_fix"] = 1.0 if core.origin_source == "fix" else 0.0
+        if core.origin is not None:
+            stats["origin.lat_deg"] = float(core.origin.lat_deg)
+            stats["origin.lon_deg"] = float(core.origin.lon_deg)
+        stats["fixes.reanchored"] = float(core.events["fix_reanchor"])
+        stats |= {
             "state.writes": float(self.state_writes),
             "state.write_errors": float(self.state_write_errors),
             "states.early": float(self.early_states),
@@ -260,11 +313,63 @@ class NavigationService(Service):
             self.latest["attitude"] = max(self.latest["attitude"], m.header.stamp_ns)
         self.release()
 
+    def _queue_chain(self, stream: str, m) -> None:
+        """Hold a chain input until it can be fed in stamp order (see :meth:`release`)."""
+        now = time.monotonic()
+        stamp = m.header.stamp_ns
+        heard = self.chain_heard.get(stream)
+        self.chain_heard[stream] = (max(stamp, heard[0]) if heard else stamp, now)
+        self._arrivals += 1
+        bisect.insort(
+            self.pending_chain, (stamp, CHAIN_STREAMS.index(stream), self._arrivals, stream, m, now)
+        )
+
     def on_dvl(self, m: DvlVelocity, key: str) -> None:
         # A DVL sample is fed once attitude has passed its stamp (its velocity is rotated with the
         # attitude *at* that stamp); streams from different sensors arrive in any interleaving.
-        self.pending_dvl.append((m, time.monotonic()))
+        self._queue_chain("dvl", m)
         self.release()
+
+    def on_velocity(self, m: GroundVelocity, key: str) -> None:
+        self._queue_chain("velocity", m)
+        self.release()
+
+    def on_position(self, m: PositionFix, key: str) -> None:
+        self._queue_chain("position", m)
+        self.release()
+
+    def _feed_velocity(self, m: GroundVelocity) -> None:
+        try:
+            used = self.core.add_ground_velocity(
+                m.header.stamp_ns, m.velocity_mps, frame=m.velocity_frame, velocity_cov=m.velocity_covariance
+            )
+        except NavInputError as exc:
+            self.note_error(f"nav_{exc.reason}", str(exc))
+            return
+        if used:  # superseded by the DVL's lock: the DVL's stamps say how far the chain got
+            self.latest["velocity"] = max(self.latest["velocity"], m.header.stamp_ns)
+            self._after_dvl()
+            if self.settings.publish_on_dvl:
+                self.pending_track.append((m.header.stamp_ns, time.monotonic()))
+
+    def _feed_position(self, m: PositionFix) -> None:
+        had_origin = self.core.origin is not None
+        try:
+            self.core.add_position_fix(
+                m.header.stamp_ns, m.latitude_deg, m.longitude_deg, m.horizontal_sigma_m
+            )
+        except NavInputError as exc:
+            self.note_error(f"nav_{exc.reason}", str(exc))
+            return
+        self.latest["position"] = max(self.latest["position"], m.header.stamp_ns)
+        if not had_origin and self.core.origin is not None:
+            o = self.core.origin
+            self.log.info(
+                "geodetic origin from the first position fix (%s): %.7f°, %.7f°",
+                m.sensor,
+                o.lat_deg,
+                o.lon_deg,
+            )
 
     def _feed_dvl(self, m: DvlVelocity) -> None:
         attitude = None
@@ -317,18 +422,29 @@ class NavigationService(Service):
         passed; whatever waited longer than ``hold_max_s`` goes through with what exists. With
         ``publish_now``, every ping still waiting gets its extrapolated state first, once."""
         now = time.monotonic()
-        while self.pending_dvl:
-            m, received = self.pending_dvl[0]
-            own_attitude = m.velocity_frame == "earth" and m.yaw_rad is not None
-            if (
-                not own_attitude
-                and m.header.stamp_ns > self.latest["attitude"]
-                and now - received < self.settings.hold_max_s
-            ):
-                break
-            self.pending_dvl.popleft()
-            self._feed_dvl(m)
-        horizon = min(self.latest.values())
+        hold = self.settings.hold_max_s
+        while self.pending_chain:
+            stamp, _, _, stream, m, received = self.pending_chain[0]
+            if now - received < hold:
+                own_attitude = stream == "dvl" and m.velocity_frame == "earth" and m.yaw_rad is not None
+                if not own_attitude and stamp > self.latest["attitude"]:
+                    break
+                # another chain stream that speaks may still bring a sample stamped before this one
+                if any(
+                    other != stream and newest < stamp and now - heard_at < hold
+                    for other, (newest, heard_at) in self.chain_heard.items()
+                ):
+                    break
+            self.pending_chain.pop(0)
+            if stream == "dvl":
+                self._feed_dvl(m)
+            elif stream == "velocity":
+                self._feed_velocity(m)
+            else:
+                self._feed_position(m)
+        # navigation has passed a stamp when attitude and the chain (whichever stream moved it) have
+        chain = max(self.latest["dvl"], self.latest["velocity"], self.latest["position"])
+        horizon = min(self.latest["attitude"], chain)
         while self.pending:
             stamp, seq, received, _ = self.pending[0]
             if stamp > horizon and now - received < self.settings.hold_max_s:
@@ -357,6 +473,8 @@ class NavigationService(Service):
         s = self.core.state_at(stamp_ns)
         if early and not s.valid:
             return False
+        self.last_velocity_source = s.velocity_source
+        self.velocity_states[s.velocity_source] += 1
         if not s.valid:
             self.invalid_states[s.invalid_reason or "unknown"] += 1
             if self.invalid_states[s.invalid_reason or "unknown"] in (1, 10, 100):
@@ -386,6 +504,8 @@ class NavigationService(Service):
             depth_m=None if s.depth_m is None else float(s.depth_m),
             bottom_lock=bool(s.bottom_lock),
             distance_travelled_m=float(s.distance_travelled_m),
+            origin_lat_deg=s.origin_lat_deg,
+            origin_lon_deg=s.origin_lon_deg,
         )
         self.pub.put(msg)
         self.out_seq += 1

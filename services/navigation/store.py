@@ -18,7 +18,9 @@ The file (schema version 1)
     row. ``stamp_ns``: UTC ns the state is valid at (measurement time); ``written_ns``: UTC ns of the
     write (wall clock, for the age); ``north/east/down`` (m) and ``sigma_m`` (horizontal 1-σ, m, without
     the distance term) for a human with ``sqlite3``; ``snapshot``: JSON of
-    :class:`~services.navigation.core.NavSnapshot` (floats as their shortest exact repr).
+    :class:`~services.navigation.core.NavSnapshot` (floats as their shortest exact repr; its geodetic
+    origin, ``origin_lat_deg``/``origin_lon_deg``, may be absent: rows written before it existed, read
+    as "no origin known").
 
 Single writer (the navigation service). No transport is imported.
 """
@@ -28,7 +30,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import time
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Literal
 
@@ -65,6 +67,7 @@ ON CONFLICT (id) DO UPDATE SET dive_id = excluded.dive_id, stamp_ns = excluded.s
     down = excluded.down, sigma_m = excluded.sigma_m, snapshot = excluded.snapshot
 """
 _FIELDS = tuple(f.name for f in fields(NavSnapshot))
+_REQUIRED = tuple(f.name for f in fields(NavSnapshot) if f.default is MISSING)
 
 
 class NavStateStoreError(FlsightError):
@@ -243,7 +246,8 @@ class NavStateStore:
         dive_id, written_ns, body = row
         try:
             data = json.loads(body)
-            if not isinstance(data, dict) or set(data) != set(_FIELDS):
+            # a row written before the origin fields existed has none: the origin is then unknown
+            if not isinstance(data, dict) or not set(_REQUIRED) <= set(data) <= set(_FIELDS):
                 raise ValueError(f"expected the fields {list(_FIELDS)}")
             snap = NavSnapshot(
                 stamp_ns=data["stamp_ns"],
@@ -255,6 +259,8 @@ class NavStateStore:
                 last_velocity_ns=data["last_velocity_ns"],
                 distance_m=float(data["distance_m"]),
                 covariance=tuple(data["covariance"]),
+                origin_lat_deg=data.get("origin_lat_deg"),
+                origin_lon_deg=data.get("origin_lon_deg"),
             ).check()
             if not isinstance(dive_id, str) or not isinstance(written_ns, int):
                 raise ValueError(f"dive_id {dive_id!r} / written_ns {written_ns!r} of the wrong type")

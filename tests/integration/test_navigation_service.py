@@ -306,3 +306,74 @@ def test_a_state_of_another_dive_is_not_resumed_and_the_log_says_why(bus, start_
         assert s.valid and s.position_ned_m[0] == pytest.approx(t * 1.0, abs=0.02), seq
     assert bus.latest_health("navigation").stats["resume.resumed"] == 0.0
     assert second.stop() == 0
+
+
+def test_without_a_dvl_velocity_and_fixes_give_valid_states_with_the_origin(bus, start_service, tmp_path):
+    """A recording's own navigation: attitude 20 Hz, a GroundVelocity (body, 1 m/s north) 5 Hz and a
+    PositionFix every second (stamped like a velocity sample, sent first, as the bridge does), sonar
+    frames 2 Hz; no DVL at all. Every ping gets a valid state in the frame of the first fix, the origin
+    in it; an outlier fix and a duplicate are counted per source in the health, and navigation goes on."""
+    from schemas import GroundVelocity, PositionFix
+    from services.common.geodesy import GeoOrigin
+
+    home = GeoOrigin(43.2951, 5.3739)
+    svc = start_service("navigation", f"state_path:{tmp_path / 'nav.sqlite'}")
+    states, sub = _collect_states(bus)
+    n_pings = 8
+    messages = []
+    for i in range(0, int((n_pings + 1) * 0.5 / 0.05) + 1):
+        stamp = T0 + i * 50_000_000
+        t = i * 0.05
+        messages.append(
+            ("nav/attitude", Attitude.build(stamp, i, "test", roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0))
+        )
+        if i % 20 == 0:
+            lat, lon = home.to_geodetic(t * 1.0, 0.0)
+            fix = PositionFix.build(
+                stamp, i, "test", latitude_deg=float(lat), longitude_deg=float(lon), horizontal_sigma_m=0.5,
+                sensor="recording",
+            )  # fmt: skip
+            messages.append(("nav/position", fix))
+            if i == 60:  # the 3.0 s fix twice
+                messages.append(("nav/position", fix))
+        if i % 4 == 0:
+            gv = GroundVelocity.build(
+                stamp, i, "test", velocity_mps=np.array([1.0, 0.0, 0.0]), velocity_frame="body",
+                velocity_covariance=np.eye(3) * 1e-4, sensor="recording",
+            )  # fmt: skip
+            messages.append(("nav/velocity", gv))
+        if i % 10 == 0 and i:
+            messages.append(("sonar/frame", _frame(stamp + 10_000_000, i // 10 - 1)))
+        if i == 50:  # an outlier (1 km off) at 2.6 s
+            lat, lon = home.to_geodetic(1000.0, 0.0)
+            messages.append(("nav/position", PositionFix.build(
+                stamp + 100_000_000, 0, "test", latitude_deg=float(lat), longitude_deg=float(lon),
+                horizontal_sigma_m=0.5, sensor="recording")))  # fmt: skip
+    messages.sort(key=lambda tm: tm[1].header.stamp_ns)
+    _publish(bus.session, bus.keys, messages)
+    wait_until(lambda: len(states) >= n_pings, 20, f"{n_pings} nav states")
+    sub.undeclare()
+    for seq, s in sorted(states.items()):
+        t = (s.header.stamp_ns - T0) * 1e-9
+        assert s.valid, (seq, s.invalid_reason, svc.output()[-3000:])
+        assert (s.origin_lat_deg, s.origin_lon_deg) == pytest.approx((home.lat_deg, home.lon_deg), abs=1e-9)
+        assert s.position_ned_m[0] == pytest.approx(t, abs=0.05) and abs(s.position_ned_m[1]) < 0.05
+        assert s.velocity_valid and not s.bottom_lock
+    health = wait_until(
+        lambda: (
+            (h := bus.latest_health("navigation")) and h.stats.get("source.position.accepted", 0) >= 4 and h
+        ),
+        15,
+        "the health with the fixes",
+    )
+    st = health.stats
+    assert st["source.velocity.accepted"] >= 20 and st["source.velocity.rejected"] == 0
+    assert st["source.position.rejected.outlier"] == 1
+    assert st["source.position.rejected.duplicate_stamp"] == 1
+    assert st["source.position.rejected"] == 2
+    assert st["source.dvl.accepted"] == 0
+    assert st["velocity_source.velocity"] == 1.0 and st["velocity_source.dvl"] == 0.0
+    assert st["origin.known"] == 1.0 and st["origin.from_fix"] == 1.0
+    assert st["origin.lat_deg"] == pytest.approx(home.lat_deg, abs=1e-9)
+    assert health.handler_errors == 0
+    assert svc.stop() == 0

@@ -265,3 +265,73 @@ def test_fixes_bound_the_drift_of_a_biased_ground_velocity_and_its_sigma_stays_h
         if i % 4 == 0:
             alone.add_ground_velocity(T0 + i * ATT_NS, [0.95, 0.0, 0.0], frame="body")
     assert alone.state_at(T0 + 400 * S).position_ned[0] == pytest.approx(380.0, abs=0.01)
+
+
+def _gv_and_fixes(fix_first: bool) -> Navigator:
+    """Attitude 20 Hz, a GroundVelocity at 5 Hz (east at 1 m/s) and a fix every second *at the same stamp*
+    as a velocity sample, fed fix first or velocity first (a recording gives both per frame)."""
+    nav = Navigator(NavigatorConfig())
+    rng = np.random.default_rng(3)
+    for i in range(int(60 * S / ATT_NS) + 1):
+        t_ns = i * ATT_NS
+        t = t_ns / S
+        nav.add_attitude(T0 + t_ns, 0.0, 0.0, math.pi / 2)
+        calls = []
+        if t_ns % (200 * 10**6) == 0:
+            calls.append(lambda t_ns=t_ns: nav.add_ground_velocity(T0 + t_ns, [1.0, 0.0, 0.0], frame="body"))
+        if t_ns % S == 0:
+            noise = rng.normal(0.0, 0.5, 2)
+            calls.append(lambda t_ns=t_ns, t=t, n=noise: _fix(nav, t_ns, n[0], t + n[1], 0.5))
+        for call in reversed(calls) if fix_first else calls:
+            call()
+    return nav
+
+
+def test_a_fix_and_a_velocity_of_the_same_stamp_may_come_in_either_order():
+    a, b = _gv_and_fixes(fix_first=False), _gv_and_fixes(fix_first=True)
+    for nav in (a, b):
+        assert not nav.rejections and nav.accepted["position"] == 61 and nav.accepted["velocity"] == 301
+    for t in (10.5, 30.1, 59.9):
+        sa, sb = a.state_at(T0 + int(t * S)), b.state_at(T0 + int(t * S))
+        assert sa.valid and sb.valid and sa.velocity_source == sb.velocity_source == "velocity"
+        np.testing.assert_allclose(sa.position_ned[:2], [0.0, t], atol=1.5)  # east at 1 m/s, 0.5 m fixes
+        # the two orders differ only in the order of two updates at one instant: millimetres
+        np.testing.assert_allclose(sa.position_ned, sb.position_ned, atol=5e-3)
+        np.testing.assert_allclose(sa.position_cov, sb.position_cov, rtol=0.02, atol=1e-6)
+
+
+def test_a_resumed_navigator_keeps_the_origin_of_the_frame_it_resumes_in():
+    first = _gv_and_fixes(fix_first=False)
+    snap = first.snapshot()
+    assert (snap.origin_lat_deg, snap.origin_lon_deg) == (first.origin.lat_deg, first.origin.lon_deg)
+    nav = Navigator(NavigatorConfig())
+    nav.resume(snap)
+    assert nav.origin == first.origin and nav.origin_source == "resumed"
+    t_ns = 62 * S
+    nav.add_attitude(T0 + t_ns, 0.0, 0.0, math.pi / 2)
+    nav.add_ground_velocity(T0 + t_ns, [1.0, 0.0, 0.0], frame="body")
+    # the next fix is an update in the same frame, not a new origin
+    assert _fix(nav, t_ns, 0.0, 62.0, 0.5, origin=first.origin) == "updated"
+    assert nav.state_at(T0 + t_ns).position_ned[1] == pytest.approx(62.0, abs=1.0)
+
+
+def test_the_state_store_keeps_the_origin_and_reads_rows_written_before_it(tmp_path):
+    import dataclasses
+    import json
+    import sqlite3
+
+    from services.navigation.store import NavStateStore
+
+    snap = _gv_and_fixes(fix_first=False).snapshot()
+    path = tmp_path / "nav.sqlite"
+    with NavStateStore(path) as store:
+        store.save("dive-a", snap)
+        assert store.load().snapshot == snap
+    # a row as the store wrote it before the origin fields: no origin, still resumable
+    old = {k: v for k, v in dataclasses.asdict(snap).items() if not k.startswith("origin_")}
+    with sqlite3.connect(path) as db:
+        db.execute("UPDATE nav_state SET snapshot = ? WHERE id = 1", (json.dumps(old),))
+    with NavStateStore(path) as store:
+        back = store.load().snapshot
+    assert back.origin_lat_deg is None and back.origin_lon_deg is None
+    assert back.position_ned == snap.position_ned
