@@ -3,10 +3,29 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from schemas.errors import FlsightError
+
+from . import exit_codes
+from .cli_support import Stopped, StopSignals, exit_now, flsight_version
+
+# the stop signals of the command under way (main() installs a fresh one for each call)
+_stop = StopSignals()
+
+EXIT_CODES_EPILOG = """exit codes:
+  0    everything asked for was done
+  1    it ran but did not finish (a demo or process run that did not catch up, an empty map)
+  2    bad arguments or settings, a missing map database: nothing ran
+  3    an input recording it cannot read (missing, damaged, truncated, unknown format);
+       what was whole before the damage was still used
+  4    no Zenoh router answered within --connect-timeout
+  130  stopped by SIGINT (Ctrl-C)
+  143  stopped by SIGTERM (systemctl stop; the unit files list it in SuccessExitStatus)
+a stop replaces 0 and 1, never 2, 3 or 4"""
 
 
 def _cmd_schema(args: argparse.Namespace) -> int:
@@ -25,8 +44,13 @@ def _cmd_up(args: argparse.Namespace) -> int:
     # checks every service's settings first: a ConfigError (every bad service, file, field, value)
     # reaches main() below, which prints it and exits 2 before the router or any service started
     launcher = Launcher(args.deploy, router_listen=args.listen or None)
-    launcher.start()
-    launcher.supervise()
+    try:
+        launcher.start()
+    except Stopped:  # a signal while starting: stop what did start
+        launcher.shutdown()
+        raise
+    # supervised in a worker (the launcher installs no handlers there): a signal stops it from here
+    _stop.wait_for(launcher.supervise, on_stop=lambda: launcher.stop() or True, name="supervise")
     if launcher.failed:  # services that exited with a configuration error and were not restarted
         print(f"flsight up: failed on a configuration error: {', '.join(launcher.failed)}", file=sys.stderr)
         return 2
@@ -34,8 +58,10 @@ def _cmd_up(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    from .cli_support import check_scenario_arg
     from .demo import DemoOptions, run_demo
 
+    check_scenario_arg(args.scenario)  # a recording given as the scenario: say what to use instead
     opts = DemoOptions(
         scenario=args.scenario,
         out=args.out,
@@ -99,60 +125,134 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
         overrides.append(f"role:{args.role}")
     settings = load_settings(MonitorSettings, "topside", args, overrides=overrides)
     setup_logging(settings.log_level)
-    return Monitor(settings).run()
+    monitor = Monitor(settings)  # Monitor.run installs handlers of its own; these are the command's
+    _connecting("monitor", settings.zenoh)
+    _stop.wait_for(monitor.start, name="monitor-start")  # connecting: a signal leaves at once
+    try:
+        _stop.wait()
+    finally:
+        monitor.close()
+    return 0
+
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
 def _client_settings(args: argparse.Namespace):
-    from .common.config import ZenohSettings
+    from .common.session import bounded_client
 
-    return ZenohSettings(mode="client", connect=args.connect or ["tcp/127.0.0.1:7447"])
+    if not args.connect_timeout > 0:
+        raise _usage_error(f"--connect-timeout must be > 0 s, got {args.connect_timeout}")
+    return bounded_client(args.connect or [DEFAULT_CONNECT], args.connect_timeout)
+
+
+def _connecting(command: str, settings) -> None:
+    timeout_s = settings.extra.get("connect/timeout_ms", -1) / 1000
+    bound = f" (up to {timeout_s:g} s)" if timeout_s >= 0 else ""
+    where = ", ".join(settings.connect)
+    print(f"flsight {command}: connecting to {where}{bound}", file=sys.stderr, flush=True)
+
+
+def _usage_error(message: str):
+    from schemas.errors import ConfigError
+
+    return ConfigError(message)
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    import signal
-    import threading
+    import time
 
     from schemas.keys import Keys
 
     from .common.session import open_session
     from .sensor_bridge.recorder import BusRecorder
 
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    session = open_session(_client_settings(args))
+    settings = _client_settings(args)
+    _connecting("record", settings)
+    session = _stop.wait_for(lambda: open_session(settings), name="connect")  # a signal: leave at once
     try:
         rec = BusRecorder(session, Keys(args.vehicle_id), args.out, {"vehicle_id": args.vehicle_id})
-        print(f"recording flsight/{args.vehicle_id}/** to {args.out}; Ctrl-C to stop", file=sys.stderr)
-        stop.wait(args.duration)
-        rec.close()
-        print(f"{rec.count} messages written to {args.out}", file=sys.stderr)
+        try:
+            print(f"recording flsight/{args.vehicle_id}/** to {args.out}; Ctrl-C to stop", file=sys.stderr)
+            end = None if args.duration is None else time.monotonic() + args.duration
+            shown = 0
+            while True:  # until a stop signal or the duration; the count at most once a second
+                left = 1.0 if end is None else min(1.0, end - time.monotonic())
+                if left <= 0 or _stop.wait(left):
+                    break
+                if not args.quiet and rec.count != shown:
+                    shown = rec.count
+                    print(f"recording: {shown} messages written to {args.out}", file=sys.stderr, flush=True)
+        finally:
+            rec.close()  # the MCAP's summary and footer: a stopped recording is a whole file
+        how = f" (stopped by {signal.Signals(_stop.signum).name})" if _stop.signum else ""
+        print(f"{rec.count} messages written to {args.out}{how}", file=sys.stderr)
     finally:
         session.close()
-    return 0
+    return exit_codes.OK
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
+    import logging
+    from pathlib import Path
+
+    from .cli_support import ReplayProgress
     from .common.entry import setup_logging
+    from .sensor_bridge.readers import detect_format
     from .sensor_bridge.service import BridgeService, BridgeSettings
 
-    setup_logging("INFO")
+    if not Path(args.file).is_file():  # an input it cannot read, as for flsight process
+        print(f"flsight replay: {args.file}: no such file", file=sys.stderr)
+        return exit_codes.BAD_INPUT
+    detect_format(args.file)  # of no known format (3): said before connecting
+    setup_logging("WARNING" if args.quiet else "INFO")
     settings = BridgeSettings(
         vehicle_id=args.vehicle_id, zenoh=_client_settings(args), source="file", file=args.file,
         rate="realtime", speed=args.rate, replay_topics="all" if args.all else "sensors", exit_when_done=True,
     )  # fmt: skip
-    return BridgeService(settings).run()
+    service = BridgeService(settings)
+    _connecting("replay", settings.zenoh)
+    progress = None if args.quiet else ReplayProgress(service, args.file)
+
+    def tick() -> None:
+        if progress is not None and service.session is not None:
+            progress.tick()
+
+    def on_stop() -> bool:  # connected: stop and close the session; still connecting: leave at once
+        service.request_stop()
+        return service.session is not None
+
+    # the service runs in a worker (it installs no handlers there): the main thread takes the signals
+    _stop.wait_for(service.run, on_stop=on_stop, on_tick=tick, name="bridge")
+    if progress is not None and progress.lines:
+        progress.finished = _stop.signum is None and service.source_error is None
+        progress.tick(force=True)
+    if service.source_error is not None:  # what was whole went out; the damage is named, no traceback
+        logging.getLogger("flsight.replay").debug("source error", exc_info=service.source_error)
+        print(f"flsight replay: {service.source_error}", file=sys.stderr)
+        return exit_codes.BAD_INPUT
+    if service.last_error is not None:  # the source failed otherwise (logged with its traceback)
+        return exit_codes.INCOMPLETE
+    return exit_codes.OK
 
 
 def _cmd_map_export(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from .seafloor_mapper.export import export_grid_csv, export_las, export_ply, render_height_map_png
-    from .seafloor_mapper.store import MapStore
+    from .seafloor_mapper.store import MapStore, StoreError
 
+    if not Path(args.db).is_file():  # a typo must not leave an empty database behind
+        print(f"flsight map export: {args.db}: no such map database", file=sys.stderr)
+        return exit_codes.CONFIG
     out = Path(args.out)
+    try:
+        store = MapStore(args.db, must_exist=True)
+    except StoreError as exc:  # not a map database, another schema version
+        print(f"flsight map export: {exc}", file=sys.stderr)
+        return exit_codes.BAD_INPUT
     out.mkdir(parents=True, exist_ok=True)
-    with MapStore(args.db) as store:
+    with store:
         dives = store.dives()
         if args.dive != "all" and args.dive not in {d.dive for d in dives}:
             print(f"{args.db}: no dive {args.dive!r}; it holds {[d.dive for d in dives]}", file=sys.stderr)
@@ -227,7 +327,13 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="flsight", description="Onboard FLS perception for AUVs, over Zenoh.")
+    p = argparse.ArgumentParser(
+        prog="flsight",
+        description="Onboard FLS perception for AUVs, over Zenoh.",
+        epilog=EXIT_CODES_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--version", action="version", version=f"flsight {flsight_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("schema", help="Write the JSON Schema of every message.")
@@ -320,6 +426,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447).")
     s.add_argument("--vehicle-id", default="auv1", help="Vehicle to record.")
     s.add_argument("--duration", type=float, default=None, help="Stop after this many seconds.")
+    s.add_argument("--quiet", action="store_true", help="No count of the messages written.")
+    s.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="Give up (exit 4) when no router answers within this many seconds (default 5).",
+    )
     s.set_defaults(func=_cmd_record)
 
     s = sub.add_parser(
@@ -330,6 +444,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447).")
     s.add_argument("--vehicle-id", default="auv1", help="Vehicle id to publish as.")
     s.add_argument("--all", action="store_true", help="MCAP: replay every recorded topic, not only sensors.")
+    s.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="Give up (exit 4) when no router answers within this many seconds (default 5).",
+    )
+    s.add_argument("--quiet", action="store_true", help="No progress line (warnings and errors only).")
     s.set_defaults(func=_cmd_replay)
 
     s = sub.add_parser("map", help="The seafloor map a mapper left in its database.")
@@ -386,13 +508,55 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+_REPLACED_BY_A_STOP = (exit_codes.OK, exit_codes.INCOMPLETE, exit_codes.INTERRUPTED)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; returns its exit code (services.exit_codes, the epilog of ``--help``).
+
+    SIGINT and SIGTERM are the command's while it runs (restored on return): the first ends it with
+    ``128 + signum`` in place of 0 or 1 (2, 3 and 4 say more and stay). A worker left behind (a connect
+    under way) ends the process at once with that code (``os._exit``): a caller in-process must not
+    signal it.
+    """
+    global _stop
     args = build_parser().parse_args(argv)
+    _stop = stop = StopSignals()
+    in_main = threading.current_thread() is threading.main_thread()
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)} if in_main else {}
+    if in_main:
+        stop.install()
+    try:
+        code = _run(args)
+        # a run cut short by a signal says so, where it would only have said "done" or "not finished"
+        # (a configuration error, a bad input or no router says more, and stays)
+        if stop.exit_code is not None and code in _REPLACED_BY_A_STOP:
+            code = stop.exit_code
+        if stop.abandoned:
+            exit_now(code)
+        return code
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from .common.session import NoRouterError
+    from .sensor_bridge.readers.errors import ReaderError
+
     try:
         return int(args.func(args) or 0)
+    except Stopped as exc:
+        return exc.exit_code
+    except NoRouterError as exc:
+        print(f"flsight {args.command}: {exc}", file=sys.stderr)
+        return exit_codes.NO_ROUTER
+    except ReaderError as exc:  # names the file (and the byte offset of damage)
+        print(f"flsight {args.command}: {exc}", file=sys.stderr)
+        return exit_codes.BAD_INPUT
     except FlsightError as exc:
         print(f"flsight {args.command}: {exc}", file=sys.stderr)
-        return 2
+        return exit_codes.CONFIG
 
 
 if __name__ == "__main__":

@@ -168,7 +168,7 @@ class MapStore:
     docstring); ``synchronous`` is SQLite's ``FULL`` (durable through a power cut) or ``NORMAL`` (through a
     killed process); ``clock`` returns seconds (monotonic) and is replaceable in tests. Use as a context
     manager, or call :meth:`close`, which commits. ``path=":memory:"`` gives a throw-away store (no WAL,
-    nothing durable) for tests.
+    nothing durable) for tests. ``must_exist`` refuses a missing file (StoreError) instead of creating it.
     """
 
     def __init__(
@@ -180,6 +180,7 @@ class MapStore:
         commit_every_s: float = 1.0,
         synchronous: str = "FULL",
         clock: Callable[[], float] = time.monotonic,
+        must_exist: bool = False,
     ) -> None:
         if int(commit_every_lines) < 1:
             raise StoreInputError(f"commit_every_lines must be >= 1, got {commit_every_lines!r}")
@@ -197,7 +198,9 @@ class MapStore:
         self._pending: list[int] = []
         self._pending_since = 0.0
         try:
-            self._db = sqlite3.connect(str(self.path), isolation_level=None)  # transactions are explicit
+            # must_exist (a reader: `flsight map export`): SQLite's mode=rw opens, never creates
+            target = f"{self.path.resolve().as_uri()}?mode=rw" if must_exist else str(path)
+            self._db = sqlite3.connect(target, isolation_level=None, uri=must_exist)  # explicit transactions
             mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
             if str(mode).lower() != "wal" and str(path) != ":memory:":
                 raise StoreError(f"{self.path}: SQLite refused the WAL journal (got {mode!r})")

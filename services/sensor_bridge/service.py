@@ -34,6 +34,7 @@ from schemas.health import Health
 
 from ..common.config import ServiceSettings
 from ..common.service import Fifo, Service, TypedPublisher
+from .readers.errors import ReaderError
 from .sources import FixedMountSource, open_source
 
 __all__ = ["BridgeSettings", "BridgeService", "FixedMountSettings", "main"]
@@ -134,6 +135,8 @@ class BridgeService(Service):
         self.pubs: dict[str, TypedPublisher] = {}
         self.done = threading.Event()
         self.published_frames = 0
+        self.published_stamp_ns: int | None = None  # the newest event's stamp (replay progress)
+        self.source_error: ReaderError | None = None  # the file's damage that ended the source
         self._progress: dict[str, int] = {}
         self._alive: set[str] = set()
         self._pace = threading.Condition()
@@ -282,8 +285,14 @@ class BridgeService(Service):
                 if topic == "sonar/frame" and self.settings.rate == "lockstep":
                     self._wait_turn(seq)
                 self.pubs[topic].put(msg, seq=seq)
+                self.published_stamp_ns = stamp
                 if topic == "sonar/frame":
                     self.published_frames += 1
+        except ReaderError as exc:  # a damaged file: one line naming the file, offset and reason
+            self.source_error = exc
+            self.handler_errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            self.log.error("source stopped: %s", exc)
         except Exception as exc:  # a broken source is reported, the service stays up
             self.handler_errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"

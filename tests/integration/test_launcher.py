@@ -88,7 +88,7 @@ def test_up_runs_services_and_restarts_a_killed_one(tmp_path):
         except Exception:
             os.killpg(proc.pid, signal.SIGKILL)
             raise
-    assert proc.returncode == 0, log.read_text()
+    assert proc.returncode == 130, log.read_text()  # stopped by SIGINT (README: Exit codes)
     assert "all stopped" in log.read_text()
 
 
