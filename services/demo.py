@@ -20,6 +20,7 @@ from schemas.errors import ConfigError
 from schemas.nav import NavState
 from schemas.trigger import InspectionTrigger
 
+from .common.deploy_files import deploy_file
 from .common.launcher import Launcher, service_available
 from .sensor_bridge.sim.realism import PRESETS
 from .stackrun import PER_PING_TOPIC, BusWatch, prepare_outputs, run_lockstep, trigger_records
@@ -34,7 +35,7 @@ __all__ = [
 ]
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_DEPLOY = REPO / "deploy" / "vehicle.yaml"
+DEFAULT_DEPLOY = deploy_file("vehicle.yaml")  # installed: package data; a checkout: deploy/
 REALISM_PRESETS = tuple(PRESETS)  # ideal, realistic, harsh
 MISSING_ISSUES = {
     "obstacle_tracker": "issue 6",
