@@ -1162,9 +1162,12 @@ class Navigator:
 
         A fix whose innovation is beyond ``fix_gate_sigmas`` σ (Mahalanobis, the predicted position's
         covariance plus the fix's) raises :class:`NavInputError` (``outlier``, counted) and changes
-        nothing; so do bad values, bad stamps (stream ``'position'``) and a fix stamped before the chain's
-        newest node (``behind_chain``: feed the chain's streams in stamp order, velocity before a fix of
-        the same stamp).
+        nothing; so do bad values, bad stamps (stream ``'position'``) and a fix stamped before the oldest
+        node the chain keeps (``behind_chain``, ``history_s``). A fix stamped before the chain's newest node
+        (a recording's fix is as old as its GPS age; a fix that came late) is *lagged*: moved to the newest
+        node along the dead reckoning in between (``y + p(newest) - p(fix)``), its covariance grown by the
+        chain's growth in between, and fused there (``events['fix_lagged']``). A velocity of the same stamp
+        as a fix may come before or after it.
         """
         cfg = self.config
         vals = []
@@ -1183,40 +1186,59 @@ class Navigator:
         t, resynced = self._check_stamp("position", stamp_ns)
         chain = bool(self._nodes) and self._anchored
         R = None
+        lagged = False
+        R_fix = np.eye(2) * sigma**2
         if chain:
             resynced = self._confirmed_resync(t, resynced)
-            if not resynced and t < self._nodes[-1].t:
+            lagged = not resynced and t < self._nodes[-1].t
+            if lagged and t < self._nodes[0].t:
                 raise self._reject(
                     "position", "behind_chain", "stamp_ns", t,
-                    f"before the dead-reckoning chain's newest node ({self._nodes[-1].t})",
+                    f"before the dead-reckoning chain's oldest node kept ({self._nodes[0].t}, history_s)",
                 )  # fmt: skip
-            R = self._nodes[-1].R if t == self._nodes[-1].t else self._attitude_at(t)[0]
-            if R is None:
-                raise self._reject("position", "no_attitude", "stamp_ns", t, "no attitude at this stamp")
+            if not lagged:
+                R = self._nodes[-1].R if t == self._nodes[-1].t else self._attitude_at(t)[0]
+                if R is None:
+                    raise self._reject("position", "no_attitude", "stamp_ns", t, "no attitude at this stamp")
             if resynced:
                 self._restart_chain()
                 self._clock_break = None
                 chain = False  # a new chain starts at the next velocity; the track carries the fixes
         elif resynced:
             self._track.clear()
-        # where navigation has the vehicle now, and how well (m, m²)
-        if chain:
+        # where navigation has the vehicle at the fix (p_at) and where it updates it (p_pred, P_pred; m, m²)
+        lag_d = np.zeros(2)
+        if lagged:
+            # a fix stamped before the chain's newest node (a recording's fix is as old as its GPS age):
+            # moved along the dead reckoning since, to the newest node, its noise grown by what the dead
+            # reckoning adds in between (the growth of the chain's covariance, P(newest) - P(fix))
+            s_f, s_n = self.state_at(t), self.state_at(self._nodes[-1].t)
+            p_at = s_f.position_ned[:2]
+            lag_d = s_n.position_ned[:2] - p_at
+            grow = s_n.position_cov[:2, :2] - s_f.position_cov[:2, :2]
+            w, V = np.linalg.eigh(0.5 * (grow + grow.T))
+            R_fix = R_fix + (V * np.clip(w, 0.0, None)) @ V.T
+            p_pred, P_pred = s_n.position_ned[:2], s_n.position_cov[:2, :2]
+        elif chain:
             s = self.state_at(t)
             p_pred, P_pred = s.position_ned[:2], s.position_cov[:2, :2]
+            p_at = p_pred
         elif len(self._track) and t > self._track.t[-1]:
             r = self._track.at(t)
             p_pred, P_pred = r[0], r[1]
+            p_at = p_pred
         else:
             p_pred, P_pred = np.asarray(cfg.initial_position_ned_m[:2], float), None
+            p_at = p_pred
         outcome = "updated"
         if self.origin is None:
-            self.origin = self._place_origin(lat, lon, p_pred)
+            self.origin = self._place_origin(lat, lon, p_at)
             self.origin_source = "fix"
             outcome = "origin"
-        y = np.array([float(c) for c in self.origin.to_local(lat, lon)])
+        y = np.array([float(c) for c in self.origin.to_local(lat, lon)]) + lag_d
         if outcome != "origin" and P_pred is not None:
             nu = y - p_pred
-            S = P_pred + np.eye(2) * sigma**2  # S = P + R
+            S = P_pred + R_fix  # S = P + R
             d = float(math.sqrt(max(nu @ np.linalg.solve(S, nu), 0.0)))
             if d > cfg.fix_gate_sigmas:
                 if self._fix_rejected_run < cfg.fix_reanchor_after:
@@ -1236,7 +1258,9 @@ class Navigator:
             if t > k.t:
                 self._commit(t, R, None, None, k.lock, vsrc=k.vsrc)
                 self._nodes[-1].fix_only = True
-            self._fix_update(y, sigma, anchor=outcome != "updated")
+            if lagged:
+                self.events["fix_lagged"] += 1
+            self._fix_update(y, R_fix, anchor=outcome != "updated")
             self._trim_nodes(t - self._history_ns)
         else:
             if outcome == "reanchored" or (len(self._track) and t <= self._track.t[-1]):
@@ -1263,17 +1287,18 @@ class Navigator:
             o = GeoOrigin(float(la), float(lo))
         return o
 
-    def _fix_update(self, y: np.ndarray, sigma: float, anchor: bool) -> None:
+    def _fix_update(self, y: np.ndarray, R_fix: np.ndarray, anchor: bool) -> None:
         """Kalman update of the newest node's horizontal position with the fix ``y`` (north, east, m) of
-        1-σ ``sigma`` (m); ``anchor``: the fix *is* the position (origin, reanchor): covariance ``σ²·I``,
-        uncorrelated with anything.
+        covariance ``R_fix`` (2, 2) (m²; ``σ²I``, plus the dead reckoning's growth for a lagged fix);
+        ``anchor``: the fix *is* the position (origin, reanchor): covariance ``R_fix``, uncorrelated with
+        anything.
 
         The horizontal position error is ``e = a + b``: ``a`` the velocity filter's (covariance ``A``, its
         position block), ``b`` the error sources' (``B``, filters.SourceErrorModel's position block), with
         cross-covariance ``C`` (zero until a fix correlates them). A Schmidt-Kalman update, the velocity and
         the error sources' parameters (heading bias, scale) *considered*, not corrected::
 
-            Σ = A + B + C + Cᵀ,  S = Σ + σ²I,  K_a = (A + C)S⁻¹,  K_b = (B + Cᵀ)S⁻¹
+            Σ = A + B + C + Cᵀ,  S = Σ + R_fix,  K_a = (A + C)S⁻¹,  K_b = (B + Cᵀ)S⁻¹
             p⁺ = p + (K_a + K_b)(y - p)
             A⁺ = A - K_a S K_aᵀ,  B⁺ = B - K_b S K_bᵀ,  C⁺ = C - K_a S K_bᵀ   (A⁺ + B⁺ + C⁺ + C⁺ᵀ = Σ - ΣS⁻¹Σ)
             Cov(a, v)⁺ = (I - K_a)·Cov(a, v),  Cov(b, θ)⁺ = (I - K_b)·Cov(b, θ)
@@ -1288,7 +1313,7 @@ class Navigator:
         A = P[0:2, 0:2].copy()
         B = src[0:2, 0:2].copy()
         C = np.asarray(k.xab, float).reshape(2, 2) if k.xab else np.zeros((2, 2))
-        Rf = np.eye(2) * sigma**2
+        Rf = np.asarray(R_fix, float)
         p = np.array(k.p[:2])
         if anchor:
             p_new = np.asarray(y, float)

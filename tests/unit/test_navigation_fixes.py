@@ -27,6 +27,13 @@ def _fix(nav: Navigator, t_ns: int, north: float, east: float, sigma: float, ori
     return nav.add_position_fix(T0 + t_ns, float(lat), float(lon), sigma)
 
 
+def _in_frame(nav: Navigator, north: float, east: float) -> np.ndarray:
+    """A true position (m in HOME's frame) in the navigator's frame: its origin is where the first fix put
+    it, off HOME by that fix's error (and by where the chain was then)."""
+    lat, lon = HOME.to_geodetic(north, east)
+    return np.array([float(c) for c in nav.origin.to_local(float(lat), float(lon))])
+
+
 def _attitude(nav: Navigator, seconds: float, yaw=lambda t: 0.0) -> None:
     for i in range(int(seconds * S / ATT_NS) + 1):
         nav.add_attitude(T0 + i * ATT_NS, 0.0, 0.0, yaw(i * ATT_NS / S))
@@ -177,7 +184,7 @@ def test_fixes_alone_on_a_circle_shrink_the_error_as_the_steady_state_filter_say
     assert sigma_ss < 0.6 * sigma  # the shrinkage this test is about: 1.07 m from 2 m fixes
     warm = t_fix > 60
     err_fix, sig_fix = [], []
-    for t, p in zip(t_fix[warm], truth[warm], strict=True):
+    for t, p in zip(t_fix[warm], [_in_frame(nav, *q) for q in truth[warm]], strict=True):
         s = nav.state_at(T0 + int(t * S))
         assert s.valid and s.velocity_source == "fixes"
         err_fix.append(s.position_ned[:2] - p)
@@ -188,7 +195,7 @@ def test_fixes_alone_on_a_circle_shrink_the_error_as_the_steady_state_filter_say
     assert rms == pytest.approx(sigma_ss, rel=0.2)
     # between the fixes: interpolated, its σ a bound; 2-D normalised error below the χ²(2) 99.9 % point
     t_ping = np.arange(60.25, seconds - 1, 0.5)
-    p_true = _circle(t_ping, r, speed)
+    p_true = [_in_frame(nav, *q) for q in _circle(t_ping, r, speed)]
     nees, dvs = [], []
     for t, p in zip(t_ping, p_true, strict=True):
         s = nav.state_at(T0 + int(t * S))
@@ -251,7 +258,7 @@ def test_fixes_bound_the_drift_of_a_biased_ground_velocity_and_its_sigma_stays_h
             if t > 100:
                 s = nav.state_at(T0 + t_ns)
                 assert s.valid and s.velocity_source == "velocity"
-                err.append((s.position_ned[0] - t) / math.sqrt(s.position_cov[0, 0]))
+                err.append((s.position_ned[0] - _in_frame(nav, t, 0.0)[0]) / math.sqrt(s.position_cov[0, 0]))
     assert nav.accepted["position"] == 401 and not nav.rejections
     err = np.array(err)
     print(
@@ -335,3 +342,32 @@ def test_the_state_store_keeps_the_origin_and_reads_rows_written_before_it(tmp_p
         back = store.load().snapshot
     assert back.origin_lat_deg is None and back.origin_lon_deg is None
     assert back.position_ned == snap.position_ned
+
+
+def test_a_lagged_fix_is_moved_along_the_dead_reckoning_and_fused_at_the_newest_node():
+    """Fixes stamped 0.7 s before the velocity sample they come with (a recording's GPS age): each is
+    older than the chain's newest node. They are taken (not behind_chain), and they hold a 3 % slow
+    velocity to the true track (east at 1 m/s), the error within the reported σ's few multiples."""
+    nav = Navigator(NavigatorConfig(ground_velocity_scale_sigma_percent=3.0))
+    rng = np.random.default_rng(11)
+    z = []
+    for i in range(int(200 * S / ATT_NS) + 1):
+        t_ns = i * ATT_NS
+        t = t_ns / S
+        nav.add_attitude(T0 + t_ns, 0.0, 0.0, math.pi / 2)
+        if t_ns % (200 * 10**6) == 0:
+            nav.add_ground_velocity(T0 + t_ns, [0.97, 0.0, 0.0], frame="body")
+        if t_ns % S == 0 and t >= 1.0:
+            t_fix = t - 0.7
+            n = rng.normal(0.0, 0.5, 2)
+            _fix(nav, int(t_fix * S), n[0], t_fix + n[1], 0.5)
+            s = nav.state_at(T0 + t_ns)
+            if t > 30:
+                z.append((s.position_ned[1] - _in_frame(nav, 0.0, t)[1]) / math.sqrt(s.position_cov[1, 1]))
+    assert nav.accepted["position"] == 200 and not nav.rejections
+    assert nav.events["fix_lagged"] == 200  # the first too: it sets the origin where the chain was then
+    z = np.array(z)
+    print(f"lagged fixes: normalised along-track error mean {z.mean():.2f}, max |·| {np.abs(z).max():.2f}")
+    assert np.abs(z).max() < 4.0
+    s = nav.state_at(T0 + 200 * S)
+    assert abs(s.position_ned[1] - _in_frame(nav, 0.0, 200.0)[1]) < 1.0  # the velocity alone: 6 m short
