@@ -146,7 +146,9 @@ def _client_settings(args: argparse.Namespace):
     return bounded_client(args.connect or [DEFAULT_CONNECT], args.connect_timeout)
 
 
-def _connecting(command: str, settings) -> None:
+def _connecting(command: str, settings, quiet: bool = False) -> None:
+    if quiet:
+        return
     timeout_s = settings.extra.get("connect/timeout_ms", -1) / 1000
     bound = f" (up to {timeout_s:g} s)" if timeout_s >= 0 else ""
     where = ", ".join(settings.connect)
@@ -168,7 +170,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from .sensor_bridge.recorder import BusRecorder
 
     settings = _client_settings(args)
-    _connecting("record", settings)
+    _connecting("record", settings, args.quiet)
     session = _stop.wait_for(lambda: open_session(settings), name="connect")  # a signal: leave at once
     try:
         rec = BusRecorder(session, Keys(args.vehicle_id), args.out, {"vehicle_id": args.vehicle_id})
@@ -211,7 +213,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         rate="realtime", speed=args.rate, replay_topics="all" if args.all else "sensors", exit_when_done=True,
     )  # fmt: skip
     service = BridgeService(settings)
-    _connecting("replay", settings.zenoh)
+    _connecting("replay", settings.zenoh, args.quiet)
     progress = None if args.quiet else ReplayProgress(service, args.file)
 
     def tick() -> None:
@@ -426,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447).")
     s.add_argument("--vehicle-id", default="auv1", help="Vehicle to record.")
     s.add_argument("--duration", type=float, default=None, help="Stop after this many seconds.")
-    s.add_argument("--quiet", action="store_true", help="No count of the messages written.")
+    s.add_argument("--quiet", action="store_true", help="No connecting line, no count of what was written.")
     s.add_argument(
         "--connect-timeout",
         type=float,
@@ -451,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="Give up (exit 4) when no router answers within this many seconds (default 5).",
     )
-    s.add_argument("--quiet", action="store_true", help="No progress line (warnings and errors only).")
+    s.add_argument("--quiet", action="store_true", help="No connecting or progress line: warnings, errors.")
     s.set_defaults(func=_cmd_replay)
 
     s = sub.add_parser("map", help="The seafloor map a mapper left in its database.")
