@@ -254,3 +254,67 @@ def test_up_stopped_by_sigterm_stops_its_services_and_exits_143(tmp_path):
     assert "all stopped" in text and "did not stop" not in text
     with pytest.raises(ProcessLookupError):  # the service went with it
         os.kill(health.pid, 0)
+
+
+def _processes_naming(text: str) -> list[int]:
+    """Pids of live processes whose command line names ``text`` (Linux /proc)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = next(
+                (ln for ln in (entry / "status").read_text().splitlines() if ln.startswith("State:")), ""
+            )
+        except OSError:
+            continue
+        if text in cmdline and "zombie" not in state:
+            pids.append(int(entry.name))
+    return pids
+
+
+@pytest.mark.slow
+def test_demo_stopped_by_sigterm_stops_its_stack_and_exits_143(tmp_path):
+    import yaml
+
+    from services.sensor_bridge.sim.loading import _scenario_path
+
+    data = yaml.safe_load(_scenario_path("wave-basin").read_text())
+    data["frames"] = 100_000  # far longer than the test: only the signal ends it
+    scenario = tmp_path / "long-basin.yaml"
+    scenario.write_text(yaml.safe_dump(data))
+    out = tmp_path / "demo"
+    log = tmp_path / "demo.log"
+    proc = spawn([*FLSIGHT, "demo", "--scenario", str(scenario), "--out", str(out)], log)
+    try:
+        # a progress line: the stack is up and the bridge publishes
+        wait_until(
+            lambda: re.search(r"frames [1-9]\d*", log.read_text()) or proc.poll() is not None, 120, "frames"
+        )
+        assert proc.poll() is None, log.read_text()
+        assert _processes_naming(str(out)), "the stack's services name the demo's folder"
+        _signal(proc, signal.SIGTERM)
+        code, took = _exit(proc)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    text = log.read_text()
+    print(f"demo: exit {code} {took:.2f} s after SIGTERM")
+    assert code == exit_codes.TERMINATED, text
+    assert "Traceback" not in text
+    assert _processes_naming(str(out)) == []  # every service of its stack stopped with it
+
+
+def test_monitor_still_connecting_stops_at_once_on_sigterm(tmp_path):
+    """The monitor waits for its vehicle for as long as it takes (no connect timeout: topside may start
+    first), and a SIGTERM meanwhile ends it at once."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "monitor.log"
+    proc = spawn([*FLSIGHT, "monitor", "--connect", endpoint, "--port", "0"], log)
+    wait_until(lambda: "connecting to" in log.read_text() or proc.poll() is not None, 30, "connecting line")
+    assert proc.poll() is None, log.read_text()
+    _signal(proc, signal.SIGTERM)
+    code, took = _exit(proc)
+    print(f"monitor stopped while connecting: exit {code} {took:.3f} s after SIGTERM")
+    assert code == exit_codes.TERMINATED, log.read_text()
