@@ -22,11 +22,11 @@ dead-reckons as a DVL without beams would, and gives way to a DVL's bottom track
 (``navigator.dvl_priority_s``); ``nav/position`` (:class:`~schemas.nav.PositionFix`) sets the geodetic
 origin (the first accepted fix, unless ``navigator.origin_lat_deg``/``origin_lon_deg`` declare one) and
 updates the position, or navigates alone (fixes only). DVL samples, GroundVelocity samples and fixes feed
-one chain in stamp order: each waits until attitude has passed its stamp, and until every other of those
-streams heard within ``hold_max_s`` has too (Zenoh keeps one key's order, not the order across keys),
-or for ``hold_max_s``. Every state carries the origin (``origin_lat_deg``/``origin_lon_deg``, None before
-one is known); ``Health.stats`` say per source what was taken and rejected, and which velocity the last
-state used (see :meth:`NavigationService.health`).
+one chain in stamp order: each waits until attitude has passed its stamp, and until the velocity streams
+heard within ``hold_max_s`` have too (:data:`WAITS_FOR`; Zenoh keeps one key's order, not the order
+across keys), or for ``hold_max_s``. Every state carries the origin (``origin_lat_deg``/``origin_lon_deg``,
+None before one is known); ``Health.stats`` say per source what was taken and rejected, and which
+velocity the last state used (see :meth:`NavigationService.health`).
 
 Durable within a dive: after every ``state_every_dvl`` accepted DVL samples the newest dead-reckoning
 node goes to ``state_path`` (:mod:`services.navigation.store`, one SQLite row). A process that starts
@@ -58,6 +58,12 @@ __all__ = ["NavigationSettings", "NavigationService", "beam_directions_in_body",
 
 CHAIN_STREAMS = ("dvl", "velocity", "position")
 """The streams that feed the dead-reckoning chain, in the order they are fed at one stamp."""
+
+WAITS_FOR = {"dvl": ("velocity",), "velocity": ("dvl",), "position": ("dvl", "velocity")}
+"""Which other chain streams a sample waits for (to have passed its stamp, while they speak): a velocity
+stamped before the chain's newest node cannot be integrated (the core rejects it, ``behind_chain``), a
+fix can (the core fuses a lagged fix), so nothing waits for the fixes: a recording's fixes are as old as
+their GPS age, and a velocity waiting for them would wait for ``hold_max_s`` every time."""
 
 INSTRUMENT_FRAME_IDS = ("dvl", "instrument")
 """``frame_id`` values of a DvlVelocity whose beam unit vectors are in the DVL's instrument frame."""
@@ -429,10 +435,11 @@ class NavigationService(Service):
                 own_attitude = stream == "dvl" and m.velocity_frame == "earth" and m.yaw_rad is not None
                 if not own_attitude and stamp > self.latest["attitude"]:
                     break
-                # another chain stream that speaks may still bring a sample stamped before this one
+                # another chain stream that speaks may still bring a velocity stamped before this one
                 if any(
-                    other != stream and newest < stamp and now - heard_at < hold
+                    newest < stamp and now - heard_at < hold
                     for other, (newest, heard_at) in self.chain_heard.items()
+                    if other in WAITS_FOR[stream]
                 ):
                     break
             self.pending_chain.pop(0)

@@ -377,3 +377,48 @@ def test_without_a_dvl_velocity_and_fixes_give_valid_states_with_the_origin(bus,
     assert st["origin.lat_deg"] == pytest.approx(home.lat_deg, abs=1e-9)
     assert health.handler_errors == 0
     assert svc.stop() == 0
+
+
+@pytest.mark.slow
+def test_an_aris_recording_through_the_bridge_is_navigated_from_its_own_speed_and_fixes(
+    bus, start_service, tmp_path
+):
+    """A simulated pass written as an ARIS file (speed along the heading, lat/lon fixes as old as their
+    GPS age, no DVL) replayed by the bridge process: the navigation process answers every frame with a
+    valid state in the frame of the first fix, within its σ of the simulator's truth, and says in its
+    health which sources it used."""
+    from services.common.geodesy import GeoOrigin
+    from services.sensor_bridge.sim.to_aris import aris_mapping_pass, write_aris_from_simulation
+
+    written = write_aris_from_simulation(
+        aris_mapping_pass(frames=90), tmp_path / "pass.aris", realism="realistic"
+    )
+    start_service("navigation", f"state_path:{tmp_path / 'nav.sqlite'}", "sonar_ring:1000")
+    states, sub = _collect_states(bus)
+    start_service(
+        "sensor_bridge",
+        "source:file",
+        f"file:{written.path}",
+        "rate:realtime",
+        "speed:2",
+        "start_delay_s:0.5",
+    )
+    wait_until(lambda: len(states) >= 90, 60, "a state for each of the 90 frames")
+    sub.undeclare()
+    sim = written.simulation
+    for seq, s in sorted(states.items()):
+        assert s.valid, (seq, s.invalid_reason)
+        assert s.origin_lat_deg is not None and s.origin_lon_deg is not None
+        true = sim.true_state(np.array([sim.time_s(s.header.stamp_ns)])).position_ned[0]
+        lat, lon = written.origin.to_geodetic(true[0], true[1])
+        north, east = GeoOrigin(s.origin_lat_deg, s.origin_lon_deg).to_local(float(lat), float(lon))
+        d = s.position_ned_m[:2] - [float(north), float(east)]
+        assert float(d @ np.linalg.solve(s.position_covariance[:2, :2], d)) < 3.5**2, (seq, d)
+    st = wait_until(
+        lambda: (h := bus.latest_health("navigation")) and h.stats.get("states.final", 0) >= 90 and h.stats,
+        15,
+        "the health after 90 states",
+    )
+    assert st["source.velocity.accepted"] == 90 and st["source.velocity.rejected"] == 0
+    assert st["source.position.accepted"] >= 5 and st["source.position.rejected"] == 0
+    assert st["velocity_source.velocity"] == 1.0 and st["origin.from_fix"] == 1.0
