@@ -1,7 +1,9 @@
 """Navigation core: dead reckoning from DVL + MRU, one time-aligned :class:`NavState` per sonar ping.
 
 A plain module over numpy and floats; it imports no transport. The service shell feeds samples
-(``add_attitude``, ``add_dvl``, ``add_depth``, ``add_altitude``) and asks ``state_at(ping_stamp_ns)``.
+(``add_attitude``, ``add_dvl``, ``add_ground_velocity``, ``add_position_fix``, ``add_depth``,
+``add_altitude``) and asks ``state_at(ping_stamp_ns)``. A state's ``invalid_reason`` is ``'no_dvl'``
+while nothing navigates yet (no DVL, no GroundVelocity, no fix).
 
 Frames and conventions are those of :mod:`services.common.geometry`: world NED, body FRD, ZYX Euler
 angles, ``R_world_body = Rz(ψ)·Ry(θ)·Rx(φ)``. Times are integer UTC nanoseconds (``stamp_ns``).
@@ -31,6 +33,18 @@ What happens, per stream:
   seafloor plane along the track, which leaves out beams that lie well above it (on an object: a
   wreck's hull, a rock) so the altitude stays that over the seafloor; ``altitude_sigma_m`` says how
   well it is known (it grows while every beam is on an object and the plane is only predicted).
+* **GroundVelocity** (:meth:`Navigator.add_ground_velocity`: an INS, a speed log, a recording's own
+  Velocity along its Heading): a node of the same chain as a DVL sample without beams (no altitude), the
+  velocity taken as the body origin's (no lever arm). A DVL's bottom track wins while it has lock
+  (``dvl_priority_s``); the other fills its gaps. Its scale error (``ground_velocity_scale_sigma_percent``)
+  replaces the DVL's in the error sources' model while it drives the chain.
+* **Position fixes** (:meth:`Navigator.add_position_fix`: WGS 84 lat/lon and σ): the first accepted one
+  sets the geodetic origin (:attr:`Navigator.origin`, a :class:`~services.common.geodesy.GeoOrigin`)
+  unless ``origin_lat_deg``/``origin_lon_deg`` declare one; later ones are Schmidt-Kalman updates of the
+  chain's horizontal position (gated at ``fix_gate_sigmas``; a lagged one moved along the dead reckoning).
+  With no velocity source at all, :class:`~.filters.FixTrack` navigates from the fixes alone (a
+  constant-velocity filter, states interpolated between fixes with a bounded covariance), until a velocity
+  comes and the chain starts where the track has the vehicle.
 * **Depth**/**altitude** sensors: interpolated within ``aux_tolerance_s``.
 * **A restart** (the process killed or crashed within a dive): :meth:`Navigator.snapshot` gives the
   newest node of the chain (a :class:`NavSnapshot`, for the shell to store); a new navigator's
@@ -1204,6 +1218,7 @@ class Navigator:
                 self._restart_chain()
                 self._clock_break = None
                 chain = False  # a new chain starts at the next velocity; the track carries the fixes
+                self._track.clear()  # from this fix on: the motion across the jump is unknown
         elif resynced:
             self._track.clear()
         # where navigation has the vehicle at the fix (p_at) and where it updates it (p_pred, P_pred; m, m²)
