@@ -11,7 +11,9 @@ from tests.strategies import examples
 pytestmark = pytest.mark.integration
 
 INPUTS = {
-    "navigation": ["nav/attitude", "nav/dvl", "nav/depth", "nav/altitude", "sonar/frame"],
+    "navigation": [
+        "nav/attitude", "nav/dvl", "nav/velocity", "nav/position", "nav/depth", "nav/altitude", "sonar/frame"
+    ],  # fmt: skip
     "seafloor_mapper": ["sonar/frame", "nav/state"],
     "obstacle_tracker": ["sonar/frame", "nav/state"],
     "detection_trigger": ["mapper/scanline", "nav/state", "cmd/operator"],
