@@ -200,7 +200,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     from .cli_support import ReplayProgress
     from .common.entry import setup_logging
-    from .sensor_bridge.readers import detect_format
+    from .sensor_bridge.readers import ReaderError, detect_format
     from .sensor_bridge.service import BridgeService, BridgeSettings
 
     if not Path(args.file).is_file():  # an input it cannot read, as for flsight process
@@ -231,7 +231,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         progress.tick(force=True)
     if service.source_error is not None:  # what was whole went out; the damage is named, no traceback
         logging.getLogger("flsight.replay").debug("source error", exc_info=service.source_error)
-        print(f"flsight replay: {service.source_error}", file=sys.stderr)
+        err = service.source_error  # a reader's error names the file; a payload's the key it was on
+        named = err if isinstance(err, ReaderError) else f"{args.file}: a recorded message is damaged: {err}"
+        print(f"flsight replay: {named}", file=sys.stderr)
         return exit_codes.BAD_INPUT
     if service.last_error is not None:  # the source failed otherwise (logged with its traceback)
         return exit_codes.INCOMPLETE

@@ -30,6 +30,7 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from schemas.base import Message
+from schemas.errors import DecodeError
 from schemas.health import Health
 
 from ..common.config import ServiceSettings
@@ -135,8 +136,7 @@ class BridgeService(Service):
         self.pubs: dict[str, TypedPublisher] = {}
         self.done = threading.Event()
         self.published_frames = 0
-        self.published_stamp_ns: int | None = None  # the newest event's stamp (replay progress)
-        self.source_error: ReaderError | None = None  # the file's damage that ended the source
+        self.source_error: ReaderError | DecodeError | None = None  # the damage that ended the source
         self._progress: dict[str, int] = {}
         self._alive: set[str] = set()
         self._pace = threading.Condition()
@@ -285,14 +285,14 @@ class BridgeService(Service):
                 if topic == "sonar/frame" and self.settings.rate == "lockstep":
                     self._wait_turn(seq)
                 self.pubs[topic].put(msg, seq=seq)
-                self.published_stamp_ns = stamp
                 if topic == "sonar/frame":
                     self.published_frames += 1
-        except ReaderError as exc:  # a damaged file: one line naming the file, offset and reason
-            self.source_error = exc
+        except (ReaderError, DecodeError) as exc:  # a damaged file: one line naming it, no traceback
+            self.source_error = exc  # a reader's names the file, the byte offset and the reason
             self.handler_errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
-            self.log.error("source stopped: %s", exc)
+            named = exc if isinstance(exc, ReaderError) else f"{self.settings.file}: {exc}"
+            self.log.error("source stopped: %s", named)
         except Exception as exc:  # a broken source is reported, the service stays up
             self.handler_errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"

@@ -318,3 +318,30 @@ def test_monitor_still_connecting_stops_at_once_on_sigterm(tmp_path):
     code, took = _exit(proc)
     print(f"monitor stopped while connecting: exit {code} {took:.3f} s after SIGTERM")
     assert code == exit_codes.TERMINATED, log.read_text()
+
+
+def test_a_recording_with_a_damaged_message_plays_what_precedes_it_then_exits_3(bus, tmp_path):
+    """An MCAP whose sixth message does not decode: five go out, then one line naming the file."""
+    path = tmp_path / "damaged.mcap"
+    with McapRecorder(path, {"vehicle_id": "auv1"}) as rec:
+        for i in range(6):
+            stamp = 1_700_000_000_000_000_000 + i * 1_000_000
+            payload = encode(Depth.build(stamp, i, "test/damaged", depth_m=float(i)))
+            if i == 5:
+                payload = payload[: len(payload) // 2]  # cut inside the message
+            rec.write(bus.keys.nav_depth, payload, encoding_of(Depth), stamp, stamp)
+    got: list[Depth] = []
+    sub = bus.session.declare_subscriber(
+        bus.keys.nav_depth, lambda s: got.append(decode(s.payload.to_bytes(), Depth, str(s.key_expr)))
+    )
+    log = tmp_path / "replay.log"
+    proc = spawn([*FLSIGHT, "replay", str(path), "--rate", "1000", "--connect", bus.endpoint], log)
+    code, _ = _exit(proc)
+    text = log.read_text()
+    assert code == exit_codes.BAD_INPUT, text
+    wait_until(lambda: len(got) == 5, 10, "the five whole messages")
+    sub.undeclare()
+    assert [m.depth_m for m in got] == [0.0, 1.0, 2.0, 3.0, 4.0]
+    final = [ln for ln in text.splitlines() if ln.startswith("flsight replay: ") and "connecting" not in ln]
+    assert len(final) == 1 and final[0].startswith(f"flsight replay: {path}: a recorded message is damaged")
+    assert "Traceback" not in text
