@@ -173,7 +173,11 @@ def _cmd_record(args: argparse.Namespace) -> int:
     _connecting("record", settings, args.quiet)
     session = _stop.wait_for(lambda: open_session(settings), name="connect")  # a signal: leave at once
     try:
-        rec = BusRecorder(session, Keys(args.vehicle_id), args.out, {"vehicle_id": args.vehicle_id})
+        try:
+            rec = BusRecorder(session, Keys(args.vehicle_id), args.out, {"vehicle_id": args.vehicle_id})
+        except OSError as exc:  # a folder it cannot write: a bad argument, nothing recorded
+            print(f"flsight record: cannot write {args.out}: {exc.strerror or exc}", file=sys.stderr)
+            return exit_codes.CONFIG
         try:
             print(f"recording flsight/{args.vehicle_id}/** to {args.out}; Ctrl-C to stop", file=sys.stderr)
             end = None if args.duration is None else time.monotonic() + args.duration
@@ -235,7 +239,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         named = err if isinstance(err, ReaderError) else f"{args.file}: a recorded message is damaged: {err}"
         print(f"flsight replay: {named}", file=sys.stderr)
         return exit_codes.BAD_INPUT
-    if service.last_error is not None:  # the source failed otherwise (logged with its traceback)
+    if service.handler_errors:  # the source (or a tick) raised otherwise: logged with its traceback
         return exit_codes.INCOMPLETE
     return exit_codes.OK
 

@@ -200,3 +200,18 @@ def test_replay_progress_line_percent_and_eta(tmp_path):
         out.getvalue().splitlines()[-1]
         == "replay rec.bin: 30 messages, 7 frames, 100.0% of the file, 0:12 elapsed"
     )
+
+
+def test_record_into_a_path_it_cannot_write_is_refused(tmp_path, capsys):
+    from services.common.config import ZenohSettings
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(ZenohSettings(mode="router", listen=[endpoint]))
+    try:
+        blocker = tmp_path / "a-file"
+        blocker.write_text("")
+        out = blocker / "run.mcap"  # under a file: no folder can be made there
+        assert main(["record", "--out", str(out), "--connect", endpoint, "--quiet"]) == exit_codes.CONFIG
+    finally:
+        router.close()
+    assert f"flsight record: cannot write {out}" in capsys.readouterr().err
