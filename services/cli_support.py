@@ -24,15 +24,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from schemas.errors import ConfigError
-
 __all__ = [
     "Stopped",
     "StopSignals",
     "ReplayProgress",
     "file_position",
     "check_scenario_arg",
-    "check_input_file",
     "flsight_version",
 ]
 
@@ -243,19 +240,11 @@ class ReplayProgress:
 # ---------------------------------------------------------------------------- argument checks
 
 
-def check_input_file(path: str | Path, what: str = "file") -> Path:
-    """``path`` as a Path, or a :class:`ConfigError` naming it when it is missing or not a file."""
-    p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"{path}: no such {what}")
-    if not p.is_file():
-        raise ConfigError(f"{path}: not a file")
-    return p
-
-
 def check_scenario_arg(scenario: str) -> None:
     """``flsight demo --scenario``: a shipped name, or a YAML file. A recording (ARIS, Oculus, PD0, MCAP)
     or any other file that is not UTF-8 text raises :class:`ConfigError` saying what to use instead."""
+    from schemas.errors import ConfigError
+
     p = Path(scenario)
     if not p.is_file():
         return  # a shipped name, or a path load_scenario reports as missing

@@ -215,3 +215,22 @@ def test_record_into_a_path_it_cannot_write_is_refused(tmp_path, capsys):
     finally:
         router.close()
     assert f"flsight record: cannot write {out}" in capsys.readouterr().err
+
+
+def test_version_in_a_checkout_that_was_never_installed(tmp_path):
+    """No distribution metadata anywhere on the path (no site-packages, no egg-info): pyproject's."""
+    import shutil
+    import subprocess
+    import sys
+
+    (tmp_path / "services").mkdir()
+    (tmp_path / "services" / "__init__.py").write_text("")
+    shutil.copy2(REPO / "services" / "cli_support.py", tmp_path / "services" / "cli_support.py")
+    shutil.copy2(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
+    probe = "from services.cli_support import flsight_version; print(flsight_version())"
+    out = subprocess.run(  # -I -S: neither the venv's site-packages nor this checkout on the path
+        [sys.executable, "-I", "-S", "-c", f"import sys; sys.path.insert(0, {str(tmp_path)!r}); {probe}"],
+        capture_output=True, text=True, check=True, cwd=tmp_path,
+    )  # fmt: skip
+    declared = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["version"]
+    assert out.stdout.strip() == f"{declared} (checkout, not installed)"
