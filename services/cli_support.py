@@ -29,6 +29,7 @@ __all__ = [
     "StopSignals",
     "ReplayProgress",
     "file_position",
+    "mcap_topic_counts",
     "check_scenario_arg",
     "flsight_version",
 ]
@@ -38,6 +39,7 @@ T = TypeVar("T")
 # how often a waiting main thread looks at its worker and at a stop request (s): the bound on how late
 # a stop is acted on, small against a person's reaction and large against the cost of waking up
 _POLL_S = 0.05
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # services.sensor_bridge.recording.MCAP_MAGIC, without importing the bridge
 
 
 class Stopped(KeyboardInterrupt):
@@ -173,10 +175,36 @@ def _clock(seconds: float) -> str:
     return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
 
 
+def mcap_topic_counts(path: str | Path) -> dict[str, int] | None:
+    """Messages per topic (``nav/dvl``...: the key less ``flsight/<vehicle>/``) from an MCAP file's
+    summary statistics; None where the file has none (cut before its summary) or is no MCAP."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # no summary to read: the caller falls back to the file position
+        return None
+    if summary is None or summary.statistics is None:
+        return None
+    counts: dict[str, int] = {}
+    for channel_id, n in summary.statistics.channel_message_counts.items():
+        channel = summary.channels.get(channel_id)
+        if channel is not None:
+            topic = "/".join(channel.topic.split("/")[2:])
+            counts[topic] = counts.get(topic, 0) + n
+    return counts
+
+
 class ReplayProgress:
     """One progress line on stderr about every ``period_s`` (1 s): messages and frames published, the
-    position in the file (%, from :func:`file_position` against the file's size) and an ETA, the time
-    so far scaled by what is left (``elapsed * (1 - f) / f``), which a paced replay follows closely.
+    position in the file (%) and an ETA, the time so far scaled by what is left
+    (``elapsed * (1 - f) / f``), which a paced replay follows closely.
+
+    The position is the messages published against the number the replay will publish where the file
+    says it (an MCAP recording's summary counts each topic's messages; its compressed chunks make the
+    read position jump a megabyte at a time), else the read position (:func:`file_position`) against
+    the file's size (an instrument file, read record by record).
 
     ``service`` is a running :class:`~services.sensor_bridge.service.BridgeService` (its counters are
     read, never written); ``clock`` is replaceable in tests.
@@ -202,23 +230,35 @@ class ReplayProgress:
         self._last = -float("inf")
         self._pos = 0
         self._text = ""
+        with self.path.open("rb") as f:
+            is_mcap = f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+        self._counts = mcap_topic_counts(self.path) if is_mcap else None
+        self._total: int | None = None  # messages the replay will publish, once its source is open
         self.lines = 0
 
     def line(self) -> str:
         svc = self.service
         status = svc.keys.prefix + "/status/"
         messages = sum(n for k, n in list(svc.messages_out.items()) if not k.startswith(status))
-        pos = file_position(self.path)
-        if pos is not None:
-            self._pos = max(self._pos, pos)  # closed at the end: the last position seen
+        if self._counts is not None and self._total is None and getattr(svc, "source", None) is not None:
+            self._total = sum(self._counts.get(t, 0) for t in svc.source.topics)
+        f = None
+        if self._total:
+            f = messages / self._total
+        else:
+            pos = file_position(self.path)
+            if pos is not None:
+                self._pos = max(self._pos, pos)  # closed at the end: the last position seen
+            if self.size > 0 and (pos is not None or self._pos):
+                f = self._pos / self.size
         if self.finished:
-            self._pos = self.size
+            f = 1.0
         if self.started is None:
             self.started = self.clock()
         elapsed = self.clock() - self.started
         text = f"replay {self.path.name}: {messages} messages, {svc.published_frames} frames"
-        if self.size > 0 and (pos is not None or self._pos):
-            f = min(1.0, self._pos / self.size)
+        if f is not None:
+            f = min(1.0, f)
             text += f", {100 * f:.1f}% of the file"
             if 0 < f < 1:
                 text += f", ETA {_clock(elapsed * (1 - f) / f)}"

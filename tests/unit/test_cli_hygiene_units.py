@@ -234,3 +234,34 @@ def test_version_in_a_checkout_that_was_never_installed(tmp_path):
     )  # fmt: skip
     declared = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["version"]
     assert out.stdout.strip() == f"{declared} (checkout, not installed)"
+
+
+def test_replay_progress_of_a_recording_counts_its_messages(tmp_path):
+    """An MCAP's position is the messages published against those its summary counts on the topics the
+    replay plays (an MCAP's read position jumps a compressed chunk at a time)."""
+    from schemas.codec import encode, encoding_of
+    from schemas.nav import Depth
+    from services.sensor_bridge.recording import McapRecorder
+    from services.sensor_bridge.service import BridgeService, BridgeSettings
+    from services.sensor_bridge.sources import open_source
+
+    path = tmp_path / "rec.mcap"
+    with McapRecorder(path) as rec:
+        for i in range(40):  # 40 sensor messages, and 10 of a topic a sensor replay skips
+            stamp = 1_000_000_000 * (i + 1)
+            rec.write("flsight/auv1/nav/depth", encode(Depth.build(stamp, i, "t", depth_m=1.0)),
+                      encoding_of(Depth), stamp, stamp)  # fmt: skip
+            if i % 4 == 0:
+                rec.write("flsight/auv1/nav/state", b"not played", "x", stamp, stamp)
+    service = BridgeService(BridgeSettings(source="file", file=str(path)))
+    service.source = open_source(service.settings)  # what setup() opens
+    service.messages_out[service.keys.topic("nav/depth")] = 10
+    out, clock = io.StringIO(), _Clock()
+    progress = ReplayProgress(service, path, out=out, clock=clock)
+    progress.tick()
+    clock.t += 4.0
+    service.messages_out[service.keys.topic("nav/depth")] = 20
+    progress.tick()
+    lines = out.getvalue().splitlines()
+    # 20 of 40 in 4 s: 4 s more
+    assert lines[-1] == "replay rec.mcap: 20 messages, 0 frames, 50.0% of the file, ETA 0:04, 0:04 elapsed"
