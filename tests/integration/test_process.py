@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -52,11 +53,15 @@ def test_a_demo_recording_maps_as_the_live_demo_did(tmp_path):
     # the same sensor messages through the same lockstep stack: the same map, point for point
     assert s["mapper"]["points"] == live["mapper"]["points"]
     assert s["navigation"]["valid_states"] == live["navigation"]["valid_states"] == 80
-    live_triggers = json.loads((tmp_path / "live" / "triggers.json").read_text())
+    # the trigger looks at the map every 0.5 s of wall clock, so which lines a revision saw depends on
+    # the run's speed (and its down on the vehicle's depth then); the objects and where they end are not
+    live_last = {t["trigger_id"]: t for t in json.loads((tmp_path / "live" / "triggers.json").read_text())}
     mine = json.loads((out / "triggers.json").read_text())
-    assert [(t["trigger_id"], t["position_ned_m"]) for t in mine] == [
-        (t["trigger_id"], t["position_ned_m"]) for t in live_triggers
-    ]
+    my_last = {t["trigger_id"]: t for t in mine}
+    assert my_last.keys() == live_last.keys() and my_last
+    for tid, t in my_last.items():
+        d = np.hypot(*(np.subtract(t["position_ned_m"][:2], live_last[tid]["position_ned_m"][:2])))
+        assert d <= 0.05, f"{tid}: {t['position_ned_m']} against {live_last[tid]['position_ned_m']}"
     assert s["triggers"]["raised"] == len({t["trigger_id"] for t in mine})
     for name in ("map.las", "map.ply", "grid.csv", "heightmap.png"):
         assert (out / "export" / name).stat().st_size > 0, name
