@@ -247,7 +247,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def _cmd_map_export(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .seafloor_mapper.export import export_grid_csv, export_las, export_ply, render_height_map_png
     from .seafloor_mapper.store import MapStore, StoreError
 
     if not Path(args.db).is_file():  # a typo must not leave an empty database behind
@@ -265,21 +264,28 @@ def _cmd_map_export(args: argparse.Namespace) -> int:
         if args.dive != "all" and args.dive not in {d.dive for d in dives}:
             print(f"{args.db}: no dive {args.dive!r}; it holds {[d.dive for d in dives]}", file=sys.stderr)
             return 2
-        points, heights, ping_seq, _ = store.points(args.dive)
-        grid = store.load_grid(args.cell, dives=args.dive)
+        _, heights, _, _ = store.points(args.dive)
     if not len(heights):
         print(f"{args.db}: the map is empty", file=sys.stderr)
-        return 1
-    export_ply(out / "map.ply", points, heights, ping_seq=ping_seq)
-    export_las(out / "map.las", points, heights, ping_seq=ping_seq)
-    values, extent, cell = grid.grid()
-    render_height_map_png(
-        out / "heightmap.png", values, extent, cell, title=f"{Path(args.db).name}: height map"
-    )
-    export_grid_csv(out / "grid.csv", values, extent, cell)
-    cells = grid.summary()["cells"]
-    print(f"{len(heights)} points, {cells} cells -> {out}/: map.ply, map.las, heightmap.png, grid.csv")
-    return 0
+        return exit_codes.INCOMPLETE
+    origin = None
+    if args.origin:
+        from .common.geodesy import GeoOrigin
+
+        try:
+            lat, lon = (float(x) for x in args.origin.split(","))
+        except ValueError:
+            print(f"flsight map export: --origin {args.origin!r}: expected LAT,LON (deg)", file=sys.stderr)
+            return exit_codes.CONFIG
+        origin = GeoOrigin(lat, lon).as_dict()  # a ConfigError (off the Earth) reaches main(): exit 2
+    from .seafloor_mapper.products import export_map
+
+    done = export_map(args.db, out, origin=origin, cell_size_m=args.cell, dive=args.dive)
+    for w in done["warnings"]:
+        print(f"flsight map export: {w}", file=sys.stderr)
+    crs = f", {done['crs']}" if done["crs"] else ""
+    print(f"{done['points']} points, {done['cells']} cells -> {out}/: {', '.join(done['files'])}{crs}")
+    return exit_codes.OK
 
 
 def _cmd_certs(args: argparse.Namespace) -> int:
@@ -464,12 +470,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("map", help="The seafloor map a mapper left in its database.")
     msub = s.add_subparsers(dest="map_command", required=True)
-    e = msub.add_parser("export", help="Write PLY and LAS point clouds, a height-map PNG and a CSV grid.")
+    e = msub.add_parser(
+        "export", help="Write PLY and LAS point clouds, a height-map PNG, a CSV grid (--origin: a GeoTIFF)."
+    )
     e.add_argument("--db", required=True, help="The mapper's SQLite file (e.g. out/demo/map.sqlite).")
     e.add_argument("--out", required=True, help="Folder to write into.")
     e.add_argument("--cell", type=float, default=None, help="Grid cell size (m); default the store's.")
     e.add_argument(
         "--dive", default="all", help="Export one dive of the file (its id, as `flsight up` logs it) or all."
+    )
+    e.add_argument(
+        "--origin",
+        default=None,
+        metavar="LAT,LON",
+        help="Geodetic position of the map frame's (0, 0) (deg, WGS 84, e.g. from flsight process's "
+        "summary.json): the LAS in UTM with its CRS, map.tif, a lat/lon graticule on the PNG.",
     )
     e.set_defaults(func=_cmd_map_export)
 

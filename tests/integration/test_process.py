@@ -68,6 +68,21 @@ def test_a_demo_recording_maps_as_the_live_demo_did(tmp_path):
     report = (out / "report.md").read_text()
     assert "run completed" in report and "![height map](export/heightmap.png)" in report
     assert (out / "fan.png").stat().st_size > 0
+    # a DVL dive has no position fix: local metres, and `map export --origin` places the same map
+    assert s["origin"] is None and not (out / "export" / "map.tif").exists()
+    geo = tmp_path / "geo"
+    placed = subprocess.run(
+        [sys.executable, "-m", "services.cli", "map", "export", "--db", str(out / "map.sqlite"),
+         "--out", str(geo), "--origin", "43.6,-7.25"],
+        cwd=REPO, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert placed.returncode == exit_codes.OK, placed.stderr
+    import laspy
+    import rasterio
+
+    assert laspy.read(geo / "map.las").header.parse_crs().to_epsg() == 32629  # UTM 29 N holds 7.25 W
+    with rasterio.open(geo / "map.tif") as tif:
+        assert tif.count == 3 and tif.crs is not None
 
 
 def test_damaged_and_whole_files_run_as_dives_at_once_and_the_damage_is_named(tmp_path):
