@@ -61,6 +61,14 @@ class FixedMountSettings(BaseModel):
     longitude_deg: float | None = Field(None, ge=-180, le=180, description="Fixed position (WGS 84).")
     position_sigma_m: float = Field(1.0, gt=0, description="1-σ of the fixed position per axis (m).")
     depth_m: float | None = Field(None, ge=-10, le=11000, description="Fixed depth (m); None: the file's.")
+    altitude_m: float | None = Field(
+        None,
+        gt=0,
+        le=1000,
+        description="Height of the mount above the seafloor (m; a pole in a basin, measured once); None: "
+        "the file's altimeter.",
+    )
+    altitude_sigma_m: float = Field(0.02, ge=0, description="1-σ of altitude_m (m).")
 
     @model_validator(mode="after")
     def _position(self) -> FixedMountSettings:

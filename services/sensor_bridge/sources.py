@@ -342,7 +342,8 @@ class FixedMountSource:
     Before each sonar frame, at its stamp: an Attitude of the mount; with a fixed position a PositionFix
     and a zero GroundVelocity (earth frame, the mount does not move); with a fixed depth a Depth. The
     inner source's messages on those topics are dropped (its attitude is no longer the vehicle's: the
-    mount's is declared). ``mount.tilt_deg``, where given, replaces every frame's tilt (positive down):
+    mount's is declared); with a declared ``altitude_m`` an Altitude (the file's altimeter, if any, is
+    dropped). ``mount.tilt_deg``, where given, replaces every frame's tilt (positive down):
     give it for an ARIS file without ``SonarTilt`` whose compass stood in for the vehicle, as the reader
     then reports the tilt 0 (the head was the body).
     """
@@ -354,7 +355,9 @@ class FixedMountSource:
         self.inner = inner
         self.mount = mount
         self.fixed_position = mount.latitude_deg is not None and mount.longitude_deg is not None
-        self.topics = tuple(dict.fromkeys((*inner.topics, "nav/attitude", "nav/velocity", "nav/position")))
+        self.topics = tuple(
+            dict.fromkeys((*inner.topics, "nav/attitude", "nav/velocity", "nav/position", "nav/altitude"))
+        )
 
     def messages(self) -> Iterator[tuple[str, Message]]:
         m = self.mount
@@ -363,6 +366,9 @@ class FixedMountSource:
             replaced |= {"nav/position", "nav/velocity"}
         if m.depth_m is not None:
             replaced.add("nav/depth")
+        altitude = getattr(m, "altitude_m", None)
+        if altitude is not None:
+            replaced.add("nav/altitude")
         seq = _Seq()
         src = "sensor_bridge/fixed_mount"
         sigma = math.radians(m.attitude_sigma_deg)
@@ -390,6 +396,18 @@ class FixedMountSource:
                     )
                     if m.depth_m is not None:
                         yield "nav/depth", Depth.build(stamp, seq("depth"), src, depth_m=float(m.depth_m))
+                    if altitude is not None:
+                        yield (
+                            "nav/altitude",
+                            Altitude.build(
+                                stamp,
+                                seq("alt"),
+                                src,
+                                altitude_m=float(altitude),
+                                sensor="altimeter",
+                                sigma_m=float(m.altitude_sigma_m),
+                            ),
+                        )
                     if self.fixed_position:
                         yield (
                             "nav/position",

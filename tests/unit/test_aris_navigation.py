@@ -271,6 +271,10 @@ def test_a_fixed_mount_publishes_its_attitude_position_and_no_motion(tmp_path):
     assert topics["nav/position"] == 1 and topics["nav/velocity"] == 0 and topics["nav/attitude"] == 4
     with pytest.raises(ValidationError, match="both latitude_deg and longitude_deg"):
         FixedMountSettings(heading_deg=0.0, latitude_deg=43.0)
+    # a pole in a basin has no altimeter: its height above the floor is declared, once a frame
+    pole = FixedMountSource(FileSource(settings.file), FixedMountSettings(heading_deg=0.0, altitude_m=1.25))
+    alts = [m for t, m in pole.messages() if t == "nav/altitude"]
+    assert [(a.altitude_m, a.sigma_m, a.header.stamp_ns) for a in alts] == [(1.25, 0.02, s) for s in stamps]
 
 
 def test_a_frames_navigation_goes_out_before_it_and_a_cut_file_ends_with_its_last_frame(tmp_path):
