@@ -106,8 +106,8 @@ class NavigationSettings(ServiceSettings):
     )
     publish_on_dvl: bool = Field(
         False,
-        description="Also publish a state at every accepted DVL sample (ping_seq None): a navigation track "
-        "from recordings that have no sonar, such as a DVL file.",
+        description="Also publish a state at every accepted DVL sample, and every GroundVelocity sample used "
+        "(ping_seq None): a navigation track from recordings that have no sonar, such as a DVL file.",
     )
     sonar_ring: int = Field(64, ge=1, description="Capacity of the sonar-frame ring (frames shed beyond it).")
     state_path: str | None = Field(
