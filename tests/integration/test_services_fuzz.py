@@ -18,7 +18,18 @@ import numpy as np
 import pytest
 import zenoh
 
-from schemas import Altitude, Attitude, Depth, DvlVelocity, NavState, OperatorCommand, ScanLine, SonarFrame
+from schemas import (
+    Altitude,
+    Attitude,
+    Depth,
+    DvlVelocity,
+    GroundVelocity,
+    NavState,
+    OperatorCommand,
+    PositionFix,
+    ScanLine,
+    SonarFrame,
+)
 from schemas.codec import encode
 from tests.integration.conftest import wait_until
 from tests.strategies import examples
@@ -29,9 +40,18 @@ FUZZ_PER_KEY = int(os.environ.get("FLSIGHT_FUZZ_PER_KEY", "10000"))
 SCHEMA = {
     "sonar/frame": SonarFrame, "nav/dvl": DvlVelocity, "nav/attitude": Attitude, "nav/altitude": Altitude,
     "nav/depth": Depth, "nav/state": NavState, "mapper/scanline": ScanLine, "cmd/operator": OperatorCommand,
+    "nav/position": PositionFix, "nav/velocity": GroundVelocity,
 }  # fmt: skip
 INPUTS = {
-    "navigation": ["nav/attitude", "nav/dvl", "nav/depth", "nav/altitude", "sonar/frame"],
+    "navigation": [
+        "nav/attitude",
+        "nav/dvl",
+        "nav/depth",
+        "nav/altitude",
+        "nav/position",
+        "nav/velocity",
+        "sonar/frame",
+    ],
     "seafloor_mapper": ["sonar/frame", "nav/state"],
     "obstacle_tracker": ["sonar/frame", "nav/state"],
     "detection_trigger": ["mapper/scanline", "nav/state", "cmd/operator"],

@@ -12,7 +12,13 @@ pytestmark = pytest.mark.integration
 
 INPUTS = {
     "navigation": [
-        "nav/attitude", "nav/dvl", "nav/velocity", "nav/position", "nav/depth", "nav/altitude", "sonar/frame"
+        "nav/attitude",
+        "nav/dvl",
+        "nav/velocity",
+        "nav/position",
+        "nav/depth",
+        "nav/altitude",
+        "sonar/frame",
     ],  # fmt: skip
     "seafloor_mapper": ["sonar/frame", "nav/state"],
     "obstacle_tracker": ["sonar/frame", "nav/state"],
