@@ -45,7 +45,10 @@ What happens, per stream:
   With no velocity source at all, :class:`~.filters.FixTrack` navigates from the fixes alone (a
   constant-velocity filter, states interpolated between fixes with a bounded covariance), until a velocity
   comes and the chain starts where the track has the vehicle.
-* **Depth**/**altitude** sensors: interpolated within ``aux_tolerance_s``.
+* **Depth**/**altitude** sensors: interpolated within ``aux_tolerance_s``. An altimeter's range (to the
+  first echo along its axis, seafloor or object) goes into a seafloor plane of its own, placed with the
+  depth sensor, the chain's position and the attitude, so a reading on an object is left out as a DVL
+  beam on one is (:meth:`Navigator.add_altitude`; the raw range where that cannot be placed).
 * **A restart** (the process killed or crashed within a dive): :meth:`Navigator.snapshot` gives the
   newest node of the chain (a :class:`NavSnapshot`, for the shell to store); a new navigator's
   :meth:`Navigator.resume` puts it back at the head of the chain at the first DVL sample, so the
@@ -65,7 +68,7 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from schemas.errors import FlsightError
 from services.common import geometry as g
@@ -309,6 +312,74 @@ class NavigatorConfig(BaseModel):
     altitude_priority: tuple[Literal["dvl", "altimeter"], ...] = Field(
         ("dvl", "altimeter"), description="Altitude sources in order of preference."
     )
+    altimeter_model: Literal["seafloor_tracker", "raw"] = Field(
+        "seafloor_tracker",
+        description="'seafloor_tracker': each altimeter range gives a seafloor point (along "
+        "altimeter_direction_body from the vehicle's dead-reckoned position, the depth sensor's depth and "
+        "the attitude at its stamp) fused into a tracked seafloor plane of its own, a point well above the "
+        "plane (on an object) left out; the altitude is the plane's below the body origin (see "
+        "Navigator.add_altitude). 'raw': the range as it is (the behaviour before the tracker).",
+    )
+    altimeter_direction_body: tuple[float, float, float] = Field(
+        (0.0, 0.0, 1.0),
+        description="The altimeter's beam axis in the body frame (FRD, normalised here): body z, straight "
+        "down for a level vehicle, as the simulator's (sim/navsensors.py) and an ARIS file's Altitude.",
+    )
+
+    @field_validator("altimeter_direction_body")
+    @classmethod
+    def _altimeter_axis(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        n = math.sqrt(sum(x * x for x in v))
+        if not (math.isfinite(n) and n > 1e-9):
+            raise ValueError(f"altimeter_direction_body {v}: not a direction (zero or non-finite length)")
+        return v
+
+    altimeter_lever_arm_m: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="The altimeter's transducer in the body frame (FRD, m)."
+    )
+    altimeter_range_sigma_m: float = Field(
+        0.02,
+        gt=0,
+        description="1-σ of an altimeter range (m) when its sample gives none: the simulator's "
+        "(sim/scenario.py AltimeterSpec.sigma_m).",
+    )
+    altimeter_max_object_m: float = Field(
+        10.0,
+        gt=0,
+        description="Altimeter readings above the seafloor plane (on an object) for more than this "
+        "distance travelled (m) in a row are a change of the floor itself (a ledge, a step up): the "
+        "plane restarts from the new level (event altimeter_floor_restarted). 10 m: longer than every "
+        "object the stack must see under an altimeter-only vehicle (DESIGN.md: the basin's 0.72 m "
+        "baskets, the reef's 0.36-1.2 m objects, the ARIS pass's 0.6-1 m boxes) by ten times, and far "
+        "sooner than the plane's own process noise would believe a 0.6 m ledge (~50 m, see "
+        "filters.SeafloorTracker). A wreck (up to 45 m) is longer: over it the altitude becomes the "
+        "hull's after 10 m, as the raw range gives it.",
+    )
+    altimeter_initial_slope_sigma: float = Field(
+        0.05,
+        gt=0,
+        description="1-σ of the altimeter plane's slope before its first reading (dimensionless). One range "
+        "straight down sees the slope only along the track, never across it: the across-track slope stays "
+        "at this prior, and every metre moved across the track (a crab, a fix's correction, a turn) grows "
+        "the plane's σ, and so the object gate, by this much. 0.05 (about 3°), not the DVL plane's 0.3 "
+        "that four beams resolve at once: with 0.3 a 0.1 m sideways correction alone opens the gate by "
+        "0.12 m (4 σ), and the ARIS pass's boxes went half into the plane.",
+    )
+    altimeter_depth_noise_sigma_m: float = Field(
+        0.02,
+        gt=0,
+        description="1-σ of the depth sensor's sample-to-sample noise (m) in an altimeter's seafloor point: "
+        "its bias cancels (the altimeter's plane lives in the depth sensor's frame), so not depth_sigma_m. "
+        "0.02: the simulator's (sim/scenario.py DepthSpec.sigma_m). Larger opens the object gate.",
+    )
+    altimeter_below_samples: int = Field(
+        3,
+        ge=1,
+        description="Consecutive altimeter readings far *below* the seafloor plane that restart it (the "
+        "floor dropped away, or the plane began on an object). Fewer are taken for outliers (a second "
+        "bottom echo at twice the range, sim/navsensors.py) and left out: 3 samples, 0.75 s of a 4 Hz "
+        "altimeter, so one or two wrong echoes in a row do not move the plane.",
+    )
     attitude_from_dvl: Literal["auto", "always", "never"] = Field(
         "auto",
         description="Use the attitude carried by a DVL sample as an attitude sample: 'auto' when "
@@ -492,7 +563,8 @@ class NavState:
     bottom_lock: bool
     distance_travelled_m: float
     altitude_sigma_m: float | None = None
-    """1-σ of ``altitude_m`` (m) when the source knows it (the DVL's seafloor tracker), else None."""
+    """1-σ of ``altitude_m`` (m) when the source knows it (the DVL's or the altimeter's seafloor tracker),
+    else None (a median of DVL beams, a raw altimeter range)."""
     velocity_source: str = "none"
     """What the velocity of this state came from: one of :data:`VELOCITY_SOURCES`."""
     origin_lat_deg: float | None = None
@@ -803,6 +875,22 @@ class Navigator:
             cfg.seafloor_initial_slope_sigma,
             cfg.seafloor_gate_sigmas,
         )
+        # the altimeter's own seafloor plane (see add_altitude): depth-sensor depths, chain positions
+        self._alt_floor = SeafloorTracker(
+            cfg.seafloor_depth_process_m2_per_m,
+            cfg.seafloor_slope_process_per_m,
+            cfg.seafloor_depth_process_m2_per_s,
+            cfg.altimeter_initial_slope_sigma,
+            cfg.seafloor_gate_sigmas,
+        )
+        self._alt_floor_t = 0  # stamp (ns) of the altimeter plane's last step
+        self._alt_object_m = 0.0  # metres travelled with every altimeter reading on an object, in a row
+        self._alt_below_run = 0  # consecutive altimeter readings far below the plane
+        self._alt_alt_sigma = _ScalarHistory()  # 1-σ of each altimeter altitude (NaN: a raw one)
+        u = np.asarray(cfg.altimeter_direction_body, float)
+        norm = float(np.linalg.norm(u))  # > 0: NavigatorConfig checks it
+        self._alt_dir = tuple((u / norm).tolist())
+        self._alt_lever = tuple(float(x) for x in cfg.altimeter_lever_arm_m)
         self._nodes: list[_Node] = []
         self._node_t: list[int] = []
         self._filter: VelocityFilter | None = None
@@ -934,21 +1022,151 @@ class Navigator:
         self._depth.append(t, d)
         self._depth.trim(t - self._history_ns)
 
-    def add_altitude(self, stamp_ns: int, altitude_m: float) -> None:
-        """Altimeter: height of the body origin above the seafloor (m)."""
+    def add_altitude(self, stamp_ns: int, altitude_m: float, sigma_m: float | None = None) -> None:
+        """Altimeter: its range ``altitude_m`` (m) to the first echo along its axis, seafloor *or object*
+        (``altimeter_direction_body``: body z unless configured; ``altimeter_lever_arm_m`` from the body
+        origin); ``sigma_m``: its 1-σ (m; None or 0: ``altimeter_range_sigma_m``).
+
+        With ``altimeter_model='seafloor_tracker'`` the range gives a seafloor point, as a DVL beam does
+        (:meth:`_dvl_altitude`): ``b = p + R·l + r·R·u`` with the horizontal position ``p`` of the
+        dead-reckoning chain at the stamp, the depth sensor's depth and the attitude ``R`` there. It goes
+        into a seafloor plane of its own (:class:`~.filters.SeafloorTracker`, same process noise and gate
+        ``seafloor_gate_sigmas`` as the DVL's): a point shallower than the plane by more than the gate is
+        on an object and left out (``events['altimeter_on_object']``); a point far deeper is a wrong echo
+        (a second bottom echo) and left out (``events['altimeter_below_floor']``) unless
+        ``altimeter_below_samples`` in a row say the floor dropped away (the plane restarts:
+        ``events['altimeter_floor_reacquired']``); readings on an object over more than
+        ``altimeter_max_object_m`` travelled are a ledge (``events['altimeter_floor_restarted']``). The
+        altitude kept is then the plane's depth under the body origin minus the body origin's depth:
+        ``r·cos(tilt)`` over a flat floor for a tilted body z, the floor's altitude over an object.
+
+        Its own plane, not the DVL's: that one lives in the dead-reckoned depth's frame, this one in the
+        depth sensor's; a DVL with bottom lock still comes first by ``altitude_priority``, and the
+        altimeter's plane keeps running beside it, ready for when the DVL's beams are lost.
+
+        Falls back to the raw range (as before the tracker; ``events['altimeter_raw:<why>']``) where no
+        seafloor point can be placed: no depth sensor sample within ``aux_tolerance_s`` (``no_depth``:
+        the dead-reckoned depth of a GroundVelocity is not trusted vertically), no position from the
+        chain with a valid velocity at the stamp (``no_position``: fixes alone, or no velocity; the
+        plane is forgotten then, its horizontal frame broken), no attitude (``no_attitude``).
+        """
+        cfg = self.config
         h = float(altitude_m) if isinstance(altitude_m, int | float | np.floating | np.integer) else math.nan
         if not math.isfinite(h):
             raise self._reject("altitude", "non_finite", "altitude_m", altitude_m)
-        if not 0.0 <= h <= self.config.max_altitude_m:
+        if not 0.0 <= h <= cfg.max_altitude_m:
             raise self._reject("altitude", "out_of_range", "altitude_m", h, "outside [0, max_altitude_m]")
+        sigma = None
+        if sigma_m is not None:
+            is_num = isinstance(sigma_m, int | float | np.floating | np.integer)
+            sigma = float(sigma_m) if is_num else math.nan
+            if not (math.isfinite(sigma) and sigma >= 0.0):
+                raise self._reject("altitude", "bad_value", "sigma_m", sigma_m, "expected a finite σ >= 0")
         t, resynced = self._check_stamp("altitude", stamp_ns)
         hist = self._alt["altimeter"]
         if resynced:
             hist.clear()
+            self._alt_alt_sigma.clear()
+            self._alt_floor.reset()
         self._accept_stamp("altitude", t)
         self.accepted["altitude"] += 1
-        hist.append(t, h)
+        altitude, alt_sigma = h, math.nan
+        if cfg.altimeter_model == "seafloor_tracker":
+            altitude, alt_sigma = self._altimeter_floor(t, h, sigma or cfg.altimeter_range_sigma_m)
+        if altitude < 0.0:
+            return  # the plane above the vehicle: nothing to publish (a restart follows the next reading)
+        hist.append(t, altitude)
         hist.trim(t - self._history_ns)
+        self._alt_alt_sigma.append(t, alt_sigma)
+        self._alt_alt_sigma.trim(t - self._history_ns)
+
+    def _altimeter_floor(self, t: int, r: float, sigma_r: float) -> tuple[float, float]:
+        """``(altitude, σ)`` of an altimeter range ``r`` at ``t`` through its seafloor plane (see
+        :meth:`add_altitude`); ``(r, NaN)``, the raw range, where no seafloor point can be placed."""
+        cfg = self.config
+        floor = self._alt_floor
+        depth = self._depth.at(t, self._aux_ns)
+        R = self._attitude_at(t)[0]
+        pos = self._chain_horizontal_at(t)
+        if pos is None:
+            floor.reset()  # no velocity: the chain's position stops, the plane's frame with it
+            self._alt_object_m, self._alt_below_run = 0.0, 0
+        why = "no_depth" if depth is None else "no_attitude" if R is None else ""
+        why = why or ("no_position" if pos is None else "")
+        if why:
+            self.events[f"altimeter_raw:{why}"] += 1
+            return r, math.nan
+        u = g.mat3_apply(R, self._alt_dir)  # R·u, world NED
+        if u[2] < cfg.min_beam_vertical:
+            self.events["altimeter_raw:not_downward"] += 1
+            return r, math.nan
+        dl = g.mat3_apply(R, self._alt_lever)
+        offset = np.array([[dl[0] + r * u[0], dl[1] + r * u[1]]])  # seafloor point − body origin (m)
+        z = np.array([depth + dl[2] + r * u[2]])  # its depth below the surface (m)
+        # the range noise along the vertical, the depth sensor's, a tilt error times the point's
+        # horizontal distance, the seafloor's own relief (the DVL beams' model, _dvl_altitude)
+        var = np.array(
+            [
+                (sigma_r * u[2]) ** 2
+                + cfg.altimeter_depth_noise_sigma_m**2
+                + math.radians(cfg.dvl_attitude_sigma_deg) ** 2 * r * r * (u[0] ** 2 + u[1] ** 2)
+                + cfg.seafloor_roughness_m**2
+            ]
+        )
+        step_m = floor.move_to(pos[0], pos[1], (t - self._alt_floor_t) * 1e-9 if floor.initialised else 0.0)
+        self._alt_floor_t = t
+        if floor.initialised:
+            nu, s = floor.innovation(offset, z, var)
+            bound = floor.gate * float(s[0])
+            if nu[0] < -bound:  # shallower than the plane: on an object
+                self.events["altimeter_on_object"] += 1
+                self._alt_below_run = 0
+                self._alt_object_m += step_m
+                if self._alt_object_m <= cfg.altimeter_max_object_m:
+                    return self._altimeter_plane_altitude(depth)
+                floor.reset()  # longer than any object: the floor itself rose (a ledge)
+                floor.move_to(pos[0], pos[1], 0.0)
+                self.events["altimeter_floor_restarted"] += 1
+            elif nu[0] > bound:  # deeper: a wrong echo, or the floor dropped away once confirmed
+                self._alt_below_run += 1
+                if self._alt_below_run < cfg.altimeter_below_samples:
+                    self.events["altimeter_below_floor"] += 1
+                    return self._altimeter_plane_altitude(depth)
+                floor.reset()
+                floor.move_to(pos[0], pos[1], 0.0)
+                self.events["altimeter_floor_reacquired"] += 1
+        self._alt_object_m, self._alt_below_run = 0.0, 0
+        floor.update(offset, z, var)
+        return self._altimeter_plane_altitude(depth)
+
+    def _altimeter_plane_altitude(self, depth: float) -> tuple[float, float]:
+        """The altimeter plane's depth under the body origin minus its depth, and that altitude's 1-σ."""
+        floor = self._alt_floor
+        sigma = math.hypot(floor.depth_sigma_m, self.config.altimeter_depth_noise_sigma_m)
+        return floor.depth_m - depth, sigma
+
+    def _chain_horizontal_at(self, t: int) -> tuple[float, float] | None:
+        """The dead-reckoning chain's horizontal position (north, east; m) at ``t`` where it has a valid
+        velocity there (inside a segment that integrates one, or within the hold past its newest node);
+        None otherwise (before the chain, no velocity, fixes alone)."""
+        nodes = self._nodes
+        if not nodes or not self._anchored:
+            return None
+        i = bisect.bisect_right(self._node_t, t)
+        if i == 0:
+            return None
+        k = nodes[i - 1]
+        if not k.valid:
+            return None
+        tau = (t - k.t) * 1e-9
+        if i < len(nodes):
+            nxt = nodes[i]
+            c = 0.5 * tau * tau / ((nxt.t - k.t) * 1e-9)
+            pa = zip(k.p[:2], k.v_out[:2], nxt.v_in[:2], strict=True)
+            return tuple(pk + tau * a + c * (b - a) for pk, a, b in pa)
+        if t - k.t_good > self._hold_ns:
+            return None
+        return k.p[0] + tau * k.v_out[0], k.p[1] + tau * k.v_out[1]
 
     def add_dvl(
         self,
@@ -1574,6 +1792,7 @@ class Navigator:
         self._filter.forget_velocity()
         self._filter.inflate_position((self.config.max_speed_mps * self.config.max_clock_jump_s) ** 2)
         self._floor.reset()  # the motion across the jump is unknown, so is the seafloor plane's frame
+        self._alt_floor.reset()
         self._nodes = []
         self._node_t = []
         self._restart_from = last
@@ -1936,9 +2155,9 @@ class Navigator:
             altitude = self._alt[source].at(t, self._aux_ns)
             if altitude is not None:
                 alt_sigma = None
-                if source == "dvl":
-                    alt_sigma = self._alt_sigma.at(t, self._aux_ns)
-                    alt_sigma = alt_sigma if alt_sigma is not None and math.isfinite(alt_sigma) else None
+                sig = self._alt_sigma if source == "dvl" else self._alt_alt_sigma
+                alt_sigma = sig.at(t, self._aux_ns)
+                alt_sigma = alt_sigma if alt_sigma is not None and math.isfinite(alt_sigma) else None
                 return altitude, source, alt_sigma
         return None, "none", None
 

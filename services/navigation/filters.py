@@ -286,6 +286,18 @@ class SeafloorTracker:
         self.coasted_m += dist
         return dist
 
+    def innovation(self, offsets_ne, depths, variances) -> tuple[np.ndarray, np.ndarray]:
+        """``(ν, √S)`` of points (as :meth:`update` takes them) against the plane, without fusing them:
+        ``ν_i = z_i - H_i x`` (m, positive: deeper than the plane), ``S_i = H_i P H_iᵀ + r_i``. The gate
+        of :meth:`update` is ``|ν_i| > gate·√S_i``. Needs an :attr:`initialised` plane."""
+        e = np.asarray(offsets_ne, float).reshape(-1, 2)
+        z = np.asarray(depths, float).ravel()
+        r = np.asarray(variances, float).ravel()
+        H = np.column_stack([np.ones(z.size), e])
+        nu = z - H @ self.x
+        S = np.einsum("ij,jk,ik->i", H, self.P, H) + r
+        return nu, np.sqrt(S)
+
     def update(self, offsets_ne: np.ndarray, depths: np.ndarray, variances: np.ndarray) -> np.ndarray:
         """Fuse beam bottom points: horizontal offsets from the anchor ``(m, 2)`` (m), depths ``(m,)``
         (m, NED z, same frame as the anchor) and their noise variances ``(m,)`` (m²). Returns the mask of

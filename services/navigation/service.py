@@ -257,6 +257,11 @@ class NavigationService(Service):
           for every stream of the core (``dvl``, ``velocity``, ``position``, ``attitude``, ``depth``,
           ``altitude``; reasons as :class:`~services.navigation.core.NavInputError` says);
           ``source.velocity.superseded_by_dvl``: GroundVelocity samples taken but not used, the DVL had lock.
+        * ``source.altitude.on_object``: altimeter readings left out, on an object above the tracked seafloor
+          plane; ``source.altitude.below_floor``: left out as wrong echoes far below it;
+          ``source.altitude.floor_restarted``: the plane restarted (a ledge, a floor that dropped away);
+          ``source.altitude.raw``: readings passed on as the raw range (no depth, position or attitude to
+          place them). Not under ``rejected``: these samples were valid (see ``Navigator.add_altitude``).
         * ``velocity_source.<src>``: 1.0 for the velocity source the last published state used, 0.0 for the
           others (``dvl``, ``velocity``, ``fixes``, ``none``); ``states.velocity_source.<src>``: states
           published per source.
@@ -273,6 +278,13 @@ class NavigationService(Service):
             stats[f"source.{stream}.rejected"] = stats.get(f"source.{stream}.rejected", 0.0) + n
             stats[f"source.{stream}.rejected.{reason}"] = float(n)
         stats["source.velocity.superseded_by_dvl"] = float(core.events["velocity_superseded_by_dvl"])
+        ev = core.events
+        stats["source.altitude.on_object"] = float(ev["altimeter_on_object"])
+        stats["source.altitude.below_floor"] = float(ev["altimeter_below_floor"])
+        stats["source.altitude.floor_restarted"] = float(
+            ev["altimeter_floor_restarted"] + ev["altimeter_floor_reacquired"]
+        )
+        stats["source.altitude.raw"] = float(sum(n for k, n in ev.items() if k.startswith("altimeter_raw:")))
         for src in VELOCITY_SOURCES:
             stats[f"velocity_source.{src}"] = 1.0 if self.last_velocity_source == src else 0.0
             stats[f"states.velocity_source.{src}"] = float(self.velocity_states[src])
@@ -412,7 +424,7 @@ class NavigationService(Service):
         self.release()
 
     def on_altitude(self, m: Altitude, key: str) -> None:
-        self._feed(self.core.add_altitude, m.header.stamp_ns, m.altitude_m)
+        self._feed(self.core.add_altitude, m.header.stamp_ns, m.altitude_m, m.sigma_m or None)
 
     def on_frame(self, m: SonarFrame, key: str) -> None:
         self.pending.append([m.header.stamp_ns, m.header.seq, time.monotonic(), False])
