@@ -887,6 +887,7 @@ class Navigator:
         self._alt_object_m = 0.0  # metres travelled with every altimeter reading on an object, in a row
         self._alt_below_run = 0  # consecutive altimeter readings far below the plane
         self._alt_alt_sigma = _ScalarHistory()  # 1-σ of each altimeter altitude (NaN: a raw one)
+        self._alt_floor_depth = _ScalarHistory()  # the plane's depth under the vehicle (NaN: a raw one)
         u = np.asarray(cfg.altimeter_direction_body, float)
         norm = float(np.linalg.norm(u))  # > 0: NavigatorConfig checks it
         self._alt_dir = tuple((u / norm).tolist())
@@ -1067,6 +1068,7 @@ class Navigator:
         if resynced:
             hist.clear()
             self._alt_alt_sigma.clear()
+            self._alt_floor_depth.clear()
             self._alt_floor.reset()
         self._accept_stamp("altitude", t)
         self.accepted["altitude"] += 1
@@ -1079,6 +1081,9 @@ class Navigator:
         hist.trim(t - self._history_ns)
         self._alt_alt_sigma.append(t, alt_sigma)
         self._alt_alt_sigma.trim(t - self._history_ns)
+        floor_depth = self._alt_floor.depth_m if math.isfinite(alt_sigma) else math.nan
+        self._alt_floor_depth.append(t, floor_depth)
+        self._alt_floor_depth.trim(t - self._history_ns)
 
     def _altimeter_floor(self, t: int, r: float, sigma_r: float) -> tuple[float, float]:
         """``(altitude, σ)`` of an altimeter range ``r`` at ``t`` through its seafloor plane (see
@@ -2154,7 +2159,13 @@ class Navigator:
         for source in self.config.altitude_priority:
             altitude = self._alt[source].at(t, self._aux_ns)
             if altitude is not None:
-                alt_sigma = None
+                if source == "altimeter":
+                    # the plane's depth minus the depth the state itself carries at t: depth + altitude is
+                    # then the plane, the depth sensor's noise cancels in what a consumer adds them to
+                    floor_depth = self._alt_floor_depth.at(t, self._aux_ns)
+                    depth = self._depth.at(t, self._aux_ns)
+                    if floor_depth is not None and math.isfinite(floor_depth) and depth is not None:
+                        altitude = max(floor_depth - depth, 0.0)
                 sig = self._alt_sigma if source == "dvl" else self._alt_alt_sigma
                 alt_sigma = sig.at(t, self._aux_ns)
                 alt_sigma = alt_sigma if alt_sigma is not None and math.isfinite(alt_sigma) else None
