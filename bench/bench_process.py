@@ -32,13 +32,12 @@ FLOOR_X = 20.0
 
 
 def _timed(cmd: list[str]) -> tuple[float, float, int]:
-    busy0, steal0 = cpu_times()
+    steal0, total0 = cpu_times()
     t0 = time.monotonic()
     rc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True).returncode
     wall = time.monotonic() - t0
-    busy1, steal1 = cpu_times()
-    total = max(1, busy1 - busy0)
-    return wall, (steal1 - steal0) / total, rc
+    steal1, total1 = cpu_times()
+    return wall, (steal1 - steal0) / max(1, total1 - total0), rc
 
 
 def main(argv: list[str] | None = None) -> int:
