@@ -206,6 +206,7 @@ def map_results(
 ) -> dict[str, Any]:
     """The map the mapper left on disk, against the scene's objects; writes the height-map picture."""
     from .seafloor_mapper.export import render_height_map_png
+    from .seafloor_mapper.products import trigger_markers
     from .seafloor_mapper.store import MapStore
     from .sensor_bridge.sim.simulation import Simulation
 
@@ -244,11 +245,7 @@ def map_results(
             for o in truth.objects
             if not o.is_clutter
         ]
-        latest = {t.trigger_id: t for t in sorted(rec.triggers, key=lambda t: t.revision)}
-        markers += [
-            (float(t.position_ned_m[0]), float(t.position_ned_m[1]), f"trigger {t.trigger_id}")
-            for t in latest.values()
-        ]
+        markers += trigger_markers(rec.triggers)
         render_height_map_png(
             out / "heightmap.png",
             values,

@@ -17,7 +17,17 @@ import numpy as np
 
 from .store import MapStore
 
-__all__ = ["export_map"]
+__all__ = ["export_map", "trigger_markers"]
+
+
+def trigger_markers(triggers: list) -> list[tuple[float, float, str]]:
+    """The height map's markers of InspectionTrigger messages: ``(north, east, label)`` at the newest
+    revision of each trigger."""
+    latest = {t.trigger_id: t for t in sorted(triggers, key=lambda t: t.revision)}
+    return [
+        (float(t.position_ned_m[0]), float(t.position_ned_m[1]), f"trigger {t.trigger_id}")
+        for t in latest.values()
+    ]
 
 
 def export_map(
@@ -92,11 +102,7 @@ def export_map(
         with track.lock:
             states = [m for _, m in sorted(track.nav.items()) if m.valid]
         track_ne = np.array([m.position_ned_m[:2] for m in states]) if states else None
-    latest = {t.trigger_id: t for t in sorted(triggers or [], key=lambda t: t.revision)}
-    markers = [
-        (float(t.position_ned_m[0]), float(t.position_ned_m[1]), f"trigger {t.trigger_id}")
-        for t in latest.values()
-    ]
+    markers = trigger_markers(triggers or [])
     render_height_map_png(
         out / "heightmap.png",
         values,
