@@ -350,10 +350,13 @@ class NavigatorConfig(BaseModel):
         "distance travelled (m) in a row are a change of the floor itself (a ledge, a step up): the "
         "plane restarts from the new level (event altimeter_floor_restarted). 10 m: longer than every "
         "object the stack must see under an altimeter-only vehicle (DESIGN.md: the basin's 0.72 m "
-        "baskets, the reef's 0.36-1.2 m objects, the ARIS pass's 0.6-1 m boxes) by ten times, and far "
-        "sooner than the plane's own process noise would believe a 0.6 m ledge (~50 m, see "
-        "filters.SeafloorTracker). A wreck (up to 45 m) is longer: over it the altitude becomes the "
-        "hull's after 10 m, as the raw range gives it.",
+        "baskets, the reef's 0.36-1.2 m objects, the ARIS pass's 0.6-1 m boxes) by ten times. A lower "
+        "rise is believed sooner, once the plane's σ grown while coasting (its depth's process noise, and "
+        "its along-track slope's σ times the distance, the one range seeing no slope across) opens the "
+        "gate to it: measured at 1 m/s, 1.6 m altitude, defaults (tests/unit/"
+        "test_navigation_altimeter_objects.py): 0.3 m after ~3.6 m, 0.6 and 1.0 m at this 10 m (a rise "
+        "under the gate, 4 σ ≈ 0.18 m, is seafloor at once). "
+        "A wreck (up to 45 m) is longer: over it the altitude becomes the hull's, as the raw range gave.",
     )
     altimeter_initial_slope_sigma: float = Field(
         0.05,

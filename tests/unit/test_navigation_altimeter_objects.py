@@ -141,11 +141,11 @@ def test_a_ledge_is_followed_after_the_documented_distance():
     # the floor steps up at 30 m and stays. For a first stretch longer than every object the stack must
     # see (DESIGN.md: up to 1.2 m; 3 m here) the rise is taken for an object (the old floor's 1.6 m); it
     # is followed at the latest altimeter_max_object_m (10 m) on: sooner where the plane's own σ, grown
-    # while coasting, opens the gate to the rise (0.6 m), by the forced restart for a rise the gate
-    # would not believe within 10 m (1.0 m)
+    # while coasting, opens the gate to the rise (0.3 m: no restart), by the forced restart for a rise
+    # the gate would not believe within 10 m (0.6 m, 1.0 m)
     cfg = NavigatorConfig()
     d_obj = cfg.altimeter_max_object_m
-    for rise, restarts in ((0.6, None), (1.0, 1)):
+    for rise, restarts in ((0.3, 0), (0.6, 1), (1.0, 1)):
         world = World(steps=[(30.0, -rise)])
         nav, out, _ = run(world, 60.0, altimeter_sigma=0.02, depth_sigma=0.01)
         before = [s.altitude_m for n, _, s in out if 30.1 <= n <= 33.0]
@@ -153,8 +153,7 @@ def test_a_ledge_is_followed_after_the_documented_distance():
         assert before and after
         assert max(abs(a - 1.6) for a in before) < 0.06, rise
         assert max(abs(a - (1.6 - rise)) for a in after) < 0.06, rise
-        if restarts is not None:
-            assert nav.events["altimeter_floor_restarted"] == restarts
+        assert nav.events["altimeter_floor_restarted"] == restarts, rise
     # and a floor that drops away 0.6 m: altimeter_below_samples readings later the plane follows it
     world = World(steps=[(30.0, 0.6)])
     m = cfg.altimeter_below_samples
@@ -210,3 +209,41 @@ def test_without_a_depth_sensor_or_a_velocity_the_raw_range_is_kept():
                 assert s.altitude_m == r
                 assert s.altitude_sigma_m is None
         assert nav.events[f"altimeter_raw:{why}"] == len(out)
+
+
+def test_with_a_locked_dvl_its_beams_come_first_and_the_altimeter_plane_runs_beside():
+    # a level vehicle 1.6 m over a flat floor, a DVL's four 30° beams (slant range h / cos 30°, their
+    # footprints 0.92 m off nadir, beside the 0.8 m box under the altimeter) and the altimeter over the box
+    world = World(boxes=[(20.0, 20.8, 0.5)])
+    c, s30 = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    dirs = [(s30 * math.cos(a), s30 * math.sin(a), c) for a in np.radians([45.0, 135.0, 225.0, 315.0])]
+    nav = Navigator()
+    t0 = 1_700_000_000 * NS
+    for k in range(300):
+        t = t0 + k * NS // 10
+        n = world.speed * k / RATE_HZ
+        nav.add_attitude(t, 0.0, 0.0, 0.0)
+        nav.add_dvl(t, (world.speed, 0.0, 0.0), True, frame="body",
+                    beam_ranges=[1.6 / c] * 4, beam_directions_body=dirs)  # fmt: skip
+        nav.add_depth(t, world.depth_vehicle)
+        nav.add_altitude(t, world.altimeter_range(n, 0.0, 0.0))
+        st = nav.state_at(t)
+        assert st.altitude_source == "dvl"
+        assert abs(st.altitude_m - 1.6) < 0.01, (n, st.altitude_m)
+    assert nav.events["altimeter_on_object"] == 9  # n = 20.0 ... 20.8 at 0.1 m: the box, left out
+    # the beams lost (no bottom in range) for longer than aux_tolerance_s: the altimeter's own plane,
+    # run all along, gives the floor's altitude at once, also over a second box
+    world.boxes.append((31.0, 31.8, 0.5))
+    for k in range(300, 330):
+        t = t0 + k * NS // 10
+        n = world.speed * k / RATE_HZ
+        nav.add_attitude(t, 0.0, 0.0, 0.0)
+        nav.add_dvl(t, (world.speed, 0.0, 0.0), True, frame="body",
+                    beam_ranges=[math.nan] * 4, beam_directions_body=dirs)  # fmt: skip
+        nav.add_depth(t, world.depth_vehicle)
+        nav.add_altitude(t, world.altimeter_range(n, 0.0, 0.0))
+        st = nav.state_at(t)
+        if k >= 311:  # aux_tolerance_s (1 s) after the last DVL altitude
+            assert st.altitude_source == "altimeter"
+            assert abs(st.altitude_m - 1.6) < 0.01, (n, st.altitude_m)
+    assert nav.events["altimeter_on_object"] == 18
