@@ -375,6 +375,15 @@ class NavigatorConfig(BaseModel):
         "its bias cancels (the altimeter's plane lives in the depth sensor's frame), so not depth_sigma_m. "
         "0.02: the simulator's (sim/scenario.py DepthSpec.sigma_m). Larger opens the object gate.",
     )
+    altimeter_depth_accel_sigma_mps2: float = Field(
+        0.05,
+        gt=0,
+        description="1-σ of the vehicle's vertical acceleration (m/s²) in the kinematic filter of the depth "
+        "sensor's samples that the altimeter's plane and its altitude share: the altitude a consumer "
+        "gets is the plane's depth minus this filtered depth, so the sensor's sample noise does not reach "
+        "each ping's altitude whole. 0.05: a heave of a few centimetres over several seconds (an AUV's "
+        "depth loop; the simulator's 5 cm at its period), with margin; larger follows the raw samples.",
+    )
     altimeter_below_samples: int = Field(
         3,
         ge=1,
@@ -795,6 +804,40 @@ class _ScalarHistory:
         return self.v[j] if abs(ts[j] - t_ns) <= tol_ns else None
 
 
+class _DepthFilter:
+    """The depth sensor's samples through a constant-velocity Kalman filter (state: depth, depth rate;
+    white vertical acceleration of 1-σ ``accel_sigma``, the discretised Wiener-process acceleration model,
+    Bar-Shalom et al. 2001, 6.2.2), measurement noise ``sigma``. Causal: each output uses the samples up to
+    its own."""
+
+    def __init__(self, sigma: float, accel_sigma: float) -> None:
+        self.r = sigma * sigma
+        self.q = accel_sigma * accel_sigma
+        self.reset()
+
+    def reset(self) -> None:
+        self.t: int | None = None
+        self.x = np.zeros(2)
+        self.P = np.zeros((2, 2))
+
+    def update(self, t_ns: int, z: float) -> float:
+        if self.t is None:
+            self.t, self.x = t_ns, np.array([z, 0.0])
+            self.P = np.diag([self.r, 1.0])  # the rate unknown: 1 m/s, far beyond a depth loop's
+            return z
+        dt = (t_ns - self.t) * 1e-9
+        self.t = t_ns
+        F = np.array([[1.0, dt], [0.0, 1.0]])
+        Q = self.q * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+        x = F @ self.x
+        P = F @ self.P @ F.T + Q
+        s = P[0, 0] + self.r
+        k = P[:, 0] / s
+        self.x = x + k * (z - x[0])
+        self.P = P - np.outer(k, P[0, :])
+        return float(self.x[0])
+
+
 @dataclass(slots=True)
 class _Node:
     """One committed step of the dead-reckoning chain, at a DVL sample (or a hold expiry).
@@ -864,6 +907,9 @@ class Navigator:
         self._history_ns = int(cfg.history_s * ns)
         self._att = _AttitudeHistory()
         self._depth = _ScalarHistory()
+        # the depth sensor through a constant-velocity Kalman filter, for the altimeter's plane and altitude
+        self._depth_kf = _DepthFilter(cfg.altimeter_depth_noise_sigma_m, cfg.altimeter_depth_accel_sigma_mps2)
+        self._depth_smooth = _ScalarHistory()
         self._alt = {"dvl": _ScalarHistory(), "altimeter": _ScalarHistory()}
         self._alt_sigma = _ScalarHistory()  # 1-σ of each DVL altitude, same stamps as _alt["dvl"]
         self._floor_t = 0  # stamp (ns) of the seafloor tracker's last step
@@ -1021,10 +1067,14 @@ class Navigator:
         t, resynced = self._check_stamp("depth", stamp_ns)
         if resynced:
             self._depth.clear()
+            self._depth_smooth.clear()
+            self._depth_kf.reset()
         self._accept_stamp("depth", t)
         self.accepted["depth"] += 1
         self._depth.append(t, d)
         self._depth.trim(t - self._history_ns)
+        self._depth_smooth.append(t, self._depth_kf.update(t, d))
+        self._depth_smooth.trim(t - self._history_ns)
 
     def add_altitude(self, stamp_ns: int, altitude_m: float, sigma_m: float | None = None) -> None:
         """Altimeter: its range ``altitude_m`` (m) to the first echo along its axis, seafloor *or object*
@@ -1093,7 +1143,7 @@ class Navigator:
         :meth:`add_altitude`); ``(r, NaN)``, the raw range, where no seafloor point can be placed."""
         cfg = self.config
         floor = self._alt_floor
-        depth = self._depth.at(t, self._aux_ns)
+        depth = self._depth_smooth.at(t, self._aux_ns)
         R = self._attitude_at(t)[0]
         pos = self._chain_horizontal_at(t)
         if pos is None:
@@ -2166,7 +2216,7 @@ class Navigator:
                     # the plane's depth minus the depth the state itself carries at t: depth + altitude is
                     # then the plane, the depth sensor's noise cancels in what a consumer adds them to
                     floor_depth = self._alt_floor_depth.at(t, self._aux_ns)
-                    depth = self._depth.at(t, self._aux_ns)
+                    depth = self._depth_smooth.at(t, self._aux_ns)
                     if floor_depth is not None and math.isfinite(floor_depth) and depth is not None:
                         altitude = max(floor_depth - depth, 0.0)
                 sig = self._alt_sigma if source == "dvl" else self._alt_alt_sigma

@@ -94,8 +94,9 @@ def test_the_pass_navigates_from_its_header_and_triggers_once_per_box_on_the_ear
 
 
 @pytest.mark.xfail(
-    reason="issue 18's height floor is not met yet: the ARIS path reads +1 to +3 cm where the same world "
-    "navigated by a DVL reads under 1 cm (see the issue's note)",
+    reason="issue 18's height floor is not met on every seed yet: seed 3 reads -0.5, +0.1, +1.0 cm, seed 11 "
+    "+1.7, +1.2, +1.9 cm (mean 1.6 > 1.5): each ping's altitude still carries the altimeter plane's noise "
+    "(see the issue's note)",
     strict=False,
 )
 def test_every_box_top_within_2_cm_mean_1_5_cm(aris_pass):
