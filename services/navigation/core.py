@@ -1114,8 +1114,11 @@ class Navigator:
         if sigma_m is not None:
             is_num = isinstance(sigma_m, int | float | np.floating | np.integer)
             sigma = float(sigma_m) if is_num else math.nan
-            if not (math.isfinite(sigma) and sigma >= 0.0):
-                raise self._reject("altitude", "bad_value", "sigma_m", sigma_m, "expected a finite σ >= 0")
+            if not (math.isfinite(sigma) and 0.0 <= sigma <= cfg.max_altitude_m):
+                # a σ beyond the altimeter's whole range says nothing (and squared it overflows a float)
+                raise self._reject(
+                    "altitude", "bad_value", "sigma_m", sigma_m, "expected a finite σ in [0, max_altitude_m]"
+                )
         t, resynced = self._check_stamp("altitude", stamp_ns)
         hist = self._alt["altimeter"]
         if resynced:

@@ -247,3 +247,18 @@ def test_with_a_locked_dvl_its_beams_come_first_and_the_altimeter_plane_runs_bes
             assert st.altitude_source == "altimeter"
             assert abs(st.altitude_m - 1.6) < 0.01, (n, st.altitude_m)
     assert nav.events["altimeter_on_object"] == 18
+
+
+def test_a_sigma_beyond_the_altimeters_range_is_refused_by_name():
+    # the fuzz suite's find: a schema-valid Altitude (sigma_m >= 0, no upper bound) of sigma 1e200 reached
+    # the plane's variance, and squared it overflowed a float inside the handler
+    import pytest
+
+    from services.navigation.core import NavInputError
+
+    world = World()
+    nav, _, _ = run(world, 2.0, altimeter_sigma=0.02, depth_sigma=0.01)
+    t = 1_700_000_000 * NS + 3 * NS
+    with pytest.raises(NavInputError, match="sigma_m"):
+        nav.add_altitude(t, 1.6, 1e200)
+    nav.add_altitude(t, 1.6, 0.02)  # the stream goes on
