@@ -340,6 +340,17 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_connect_timeout(s: argparse.ArgumentParser) -> None:
+    """The bounded connect of a command that joins a router as a client (record, replay)."""
+    s.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="Give up (exit 4) when no router answers within this many seconds (default 5).",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="flsight",
@@ -441,13 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--vehicle-id", default="auv1", help="Vehicle to record.")
     s.add_argument("--duration", type=float, default=None, help="Stop after this many seconds.")
     s.add_argument("--quiet", action="store_true", help="No connecting line, no count of what was written.")
-    s.add_argument(
-        "--connect-timeout",
-        type=float,
-        default=5.0,
-        metavar="S",
-        help="Give up (exit 4) when no router answers within this many seconds (default 5).",
-    )
+    _add_connect_timeout(s)
     s.set_defaults(func=_cmd_record)
 
     s = sub.add_parser(
@@ -458,13 +463,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447).")
     s.add_argument("--vehicle-id", default="auv1", help="Vehicle id to publish as.")
     s.add_argument("--all", action="store_true", help="MCAP: replay every recorded topic, not only sensors.")
-    s.add_argument(
-        "--connect-timeout",
-        type=float,
-        default=5.0,
-        metavar="S",
-        help="Give up (exit 4) when no router answers within this many seconds (default 5).",
-    )
+    _add_connect_timeout(s)
     s.add_argument("--quiet", action="store_true", help="No connecting or progress line: warnings, errors.")
     s.set_defaults(func=_cmd_replay)
 
