@@ -170,3 +170,35 @@ class NavState(Message):
     origin_lon_deg: float | None = Field(
         None, ge=-180, le=180, description="Longitude (deg, WGS 84) of the origin, with origin_lat_deg."
     )
+    # Added after the origin fields, optional and last for the same reason: older payloads decode.
+    lat_deg: float | None = Field(
+        None, ge=-90, le=90, description="Latitude (deg, WGS 84) of the body origin; None without an origin."
+    )
+    lon_deg: float | None = Field(
+        None, ge=-180, le=180, description="Longitude (deg, WGS 84) of the body origin, with lat_deg."
+    )
+    coast_sigma_m: float = Field(
+        0.0,
+        ge=0,
+        description="1-σ (m, horizontal) of the position error accrued since velocity over ground was last "
+        "measured (coasting on a held velocity); 0 while it is measured. It is the part of "
+        "position_covariance that pings before the gap do not share: a consumer that places this ping "
+        "against earlier ones (the map) limits on it, not on the absolute σ, which a heading bias grows "
+        "with the distance from the start while the map stays locally consistent.",
+    )
+    altitude_sigma_m: float | None = Field(
+        None, ge=0, description="1-σ of altitude_m (m); None when altitude_m is None or its σ is unknown."
+    )
+    seafloor_depth_m: float | None = Field(
+        None,
+        description="Depth (m) of navigation's tracked local seafloor plane under the body origin; None "
+        "when no plane is tracked.",
+    )
+    seafloor_gradient: NdArray("f8", shape=(2,)) | None = Field(
+        None,
+        description="Gradient of the seafloor plane's depth (d depth/d north, d depth/d east; "
+        "dimensionless), with seafloor_depth_m.",
+    )
+    seafloor_sigma_m: float | None = Field(
+        None, ge=0, description="1-σ of seafloor_depth_m at the body origin (m), with seafloor_depth_m."
+    )

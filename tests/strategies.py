@@ -162,6 +162,13 @@ def nav_state(draw):
         distance_travelled_m=draw(st.floats(0, 1e5)),
         origin_lat_deg=draw(st.none() | st.floats(-90, 90)),
         origin_lon_deg=draw(st.none() | st.floats(-180, 180)),
+        lat_deg=draw(st.none() | st.floats(-90, 90)),
+        lon_deg=draw(st.none() | st.floats(-180, 180)),
+        coast_sigma_m=draw(st.floats(0, 1e4)),
+        altitude_sigma_m=draw(st.none() | st.floats(0, 100)),
+        seafloor_depth_m=draw(st.none() | finite),
+        seafloor_gradient=draw(st.none() | vec(2, finite)),
+        seafloor_sigma_m=draw(st.none() | st.floats(0, 100)),
     )
 
 

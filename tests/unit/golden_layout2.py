@@ -134,6 +134,13 @@ def golden_messages() -> dict[type[S.Message], S.Message]:
         distance_travelled_m=1234.5,
         origin_lat_deg=43.2951,
         origin_lon_deg=5.3739,
+        lat_deg=43.2960,
+        lon_deg=5.3736,
+        coast_sigma_m=0.875,
+        altitude_sigma_m=0.0625,
+        seafloor_depth_m=41.75,
+        seafloor_gradient=np.array([0.04, -0.02]),
+        seafloor_sigma_m=0.03125,
     )
     build(
         S.Detections,
