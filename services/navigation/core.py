@@ -583,6 +583,22 @@ class NavState:
     """Latitude (deg, WGS 84) of the local frame's (0, 0): declared, or set by the first fix; None before."""
     origin_lon_deg: float | None = None
     """Longitude (deg, WGS 84) of the origin, with origin_lat_deg."""
+    coast_sigma_m: float = 0.0
+    """1-σ (m, worse horizontal axis) of the position error accrued since velocity over ground was last
+    measured: the velocity filter's position covariance now minus its covariance at that measurement
+    (coasting on a held velocity, then at ``max_speed_mps`` once the hold ends; a resume's gap counts).
+    Millimetres while a DVL is locked. A state from fixes alone has no velocity measured: all of its σ."""
+    seafloor_gradient: tuple[float, float] | None = None
+    """Slope of the tracked seafloor plane the altitude comes from (d depth/d north, d depth/d east),
+    or None where the altitude is not a plane's (a median of beams, a raw range, none)."""
+
+    @property
+    def seafloor_depth_m(self) -> float | None:
+        """Depth (m) of the seafloor under the body origin: the state's depth plus its altitude."""
+        if self.altitude_m is None:
+            return None
+        z = self.depth_m if self.depth_m is not None else float(self.position_ned[2])
+        return z + self.altitude_m if math.isfinite(z) else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -662,6 +678,12 @@ class ResumeOutcome:
     at_stamp_ns: int
     gap_s: float
     sigma_m: float | None
+
+
+def _horizontal_block(cov: PositionCovarianceModel) -> tuple[float, float, float]:
+    """``(nn, ne, ee)`` (m²) of the position covariance at a node (its ``A``)."""
+    A = cov.A
+    return (A[0], 0.5 * (A[1] + A[3]), A[4])
 
 
 def horizontal_sigma_m(P: list[float], extra_var: float = 0.0) -> float:
@@ -865,6 +887,7 @@ class _Node:
     vsrc: str = "none"  # where v_out came from: 'dvl' | 'velocity' (a GroundVelocity) | 'none'
     xab: tuple = ()  # cross-covariance (2×2 row-major, m²) of the filter's and the sources' horizontal δp
     fix_only: bool = False  # put here by a fix, no velocity measured at it (yet: see _commit)
+    p_good: tuple = ()  # the filter's horizontal position covariance (nn, ne, ee; m²) at t_good; () none
 
 
 # --------------------------------------------------------------------------------------------
@@ -911,6 +934,8 @@ class Navigator:
         self._depth_kf = _DepthFilter(cfg.altimeter_depth_noise_sigma_m, cfg.altimeter_depth_accel_sigma_mps2)
         self._depth_smooth = _ScalarHistory()
         self._alt = {"dvl": _ScalarHistory(), "altimeter": _ScalarHistory()}
+        # the slope (north, east) of the plane each altitude came from, same stamps (NaN: no plane's)
+        self._alt_grad = {k: (_ScalarHistory(), _ScalarHistory()) for k in self._alt}
         self._alt_sigma = _ScalarHistory()  # 1-σ of each DVL altitude, same stamps as _alt["dvl"]
         self._floor_t = 0  # stamp (ns) of the seafloor tracker's last step
         self._beam_rejected_m: dict[int, float] = {}  # per beam index: metres off the plane in a row
@@ -1126,6 +1151,8 @@ class Navigator:
             self._alt_alt_sigma.clear()
             self._alt_floor_depth.clear()
             self._alt_floor.reset()
+            for h in self._alt_grad["altimeter"]:
+                h.clear()
         self._accept_stamp("altitude", t)
         self.accepted["altitude"] += 1
         altitude, alt_sigma = h, math.nan
@@ -1140,6 +1167,8 @@ class Navigator:
         floor_depth = self._alt_floor.depth_m if math.isfinite(alt_sigma) else math.nan
         self._alt_floor_depth.append(t, floor_depth)
         self._alt_floor_depth.trim(t - self._history_ns)
+        plane = self._alt_floor.x if math.isfinite(alt_sigma) else None
+        self._push_gradient("altimeter", t, plane)
 
     def _altimeter_floor(self, t: int, r: float, sigma_r: float) -> tuple[float, float]:
         """``(altitude, σ)`` of an altimeter range ``r`` at ``t`` through its seafloor plane (see
@@ -1638,6 +1667,8 @@ class Navigator:
             P[0:2, 0:2] += 0.5 * (B_new + B_new.T) + C_new + C_new.T  # no sources' model: all in A
         k.p = (float(p_new[0]), float(p_new[1]), k.p[2])
         k.cov = self._filter.covariance_model(np.asarray(k.R).reshape(3, 3), k.cov.q)
+        if k.t_good == k.t:  # a velocity measured at this node: what coasts from here starts from the fix
+            k.p_good = _horizontal_block(k.cov)
 
     def _use_dvl_attitude(self, t: int) -> bool:
         mode = self.config.attitude_from_dvl
@@ -1719,7 +1750,7 @@ class Navigator:
         if on_object:
             self.events["dvl_beam_on_object"] += on_object
         altitude = floor.depth_m - pz
-        self._push_dvl_altitude(t, altitude, floor.depth_sigma_m)
+        self._push_dvl_altitude(t, altitude, floor.depth_sigma_m, floor.x)
         # Objects end: a beam that stays off the plane while the others lie on it, for longer than any
         # object, says the beams disagree with the configured geometry (beam layout, range convention,
         # attitude signs), not that there is an object. Then the plane cannot be trusted: fall back to
@@ -1739,12 +1770,19 @@ class Navigator:
         lx, ly, lz = self._lever  # the DVL sits (R·l)_z below the body origin
         return median + (R[6] * lx + R[7] * ly + R[8] * lz)
 
-    def _push_dvl_altitude(self, t: int, altitude: float, sigma: float | None) -> None:
+    def _push_dvl_altitude(self, t: int, altitude: float, sigma: float | None, plane=None) -> None:
         if altitude >= 0.0:
             self._alt["dvl"].append(t, altitude)
             self._alt["dvl"].trim(t - self._history_ns)
             self._alt_sigma.append(t, math.nan if sigma is None else sigma)
             self._alt_sigma.trim(t - self._history_ns)
+            self._push_gradient("dvl", t, plane)
+
+    def _push_gradient(self, source: str, t: int, plane) -> None:
+        """The slope of ``plane`` (a SeafloorTracker's ``x = [d, g_n, g_e]``; None: no plane's) at ``t``."""
+        for h, v in zip(self._alt_grad[source], (1, 2), strict=True):
+            h.append(t, math.nan if plane is None else float(plane[v]))
+            h.trim(t - self._history_ns)
 
     # ---------------------------------------------------------------------------- DR chain
 
@@ -1824,6 +1862,9 @@ class Navigator:
         vb = tuple(float(x) for x in snap.velocity_body) if snap.velocity_valid else _ZERO3
         vw = g.mat3_apply(R, vb)
         speed = math.sqrt(vb[0] ** 2 + vb[1] ** 2 + vb[2] ** 2)
+        # the gap is a coast: the states after it carry its inflation in coast_sigma_m
+        P = f.P
+        p_good = (float(P[0, 0]), float(0.5 * (P[0, 1] + P[1, 0])), float(P[1, 1]))
         if gap_ns > 0:
             # nothing integrated, attitude unknown: anywhere within the speed bound around the trapezoid
             f.inflate_position((cfg.resume_speed_bound_mps * gap_ns * 1e-9) ** 2)
@@ -1836,7 +1877,7 @@ class Navigator:
             _Node(snap.stamp_ns, p, vw, vw, vb, speed, speed, R, bool(snap.velocity_valid),
                   bool(snap.bottom_lock), int(snap.last_velocity_ns), float(snap.distance_m),
                   f.covariance_model(np.asarray(R).reshape(3, 3)), self._src.P0,
-                  "dvl" if snap.velocity_valid else "none")
+                  "dvl" if snap.velocity_valid else "none", p_good=p_good)
         )  # fmt: skip
         reason = "resumed"
         if gap_ns <= 0:
@@ -1910,7 +1951,8 @@ class Navigator:
             cov = f.covariance_model(np.asarray(R).reshape(3, 3)) if self._anchored else self._origin_model()
             self._append_node(
                 _Node(t, p, vw, vw, vb, speed, speed, R, valid, lock, t if valid else -(1 << 62), dist,
-                      cov, src, vsrc if valid else "none", prev.xab if prev is not None else ())
+                      cov, src, vsrc if valid else "none", prev.xab if prev is not None else (),
+                      p_good=_horizontal_block(cov) if valid else ())
             )  # fmt: skip
             return
         k = self._nodes[-1]
@@ -1933,7 +1975,7 @@ class Navigator:
             src = self._src.step(k.src, p[0] - k.p[0], p[1] - k.p[1], dte)
             k = _Node(t_e, p, v_in, _ZERO3, _ZERO3, speed, 0.0, R_e, False, False, k.t_good, dist,
                       f.covariance_model(np.asarray(R_e).reshape(3, 3), q_coast), src, "none",
-                      k.xab)  # fmt: skip
+                      k.xab, p_good=k.p_good)  # fmt: skip
             self._append_node(k)
         dt = (t - k.t) * 1e-9
         # a step that ends without a velocity is a coast: the velocity drifts as coast_process_noise says
@@ -1976,8 +2018,10 @@ class Navigator:
             src = self._scale_for(src, vsrc)
         cov = f.covariance_model(np.asarray(R).reshape(3, 3), q) if self._anchored else self._origin_model()
         vs = vsrc if z is not None else (k.vsrc if valid else "none")
+        p_good = _horizontal_block(cov) if z is not None else k.p_good
         self._append_node(
-            _Node(t, p, v_in, v_out, vb, speed_in, speed, R, valid, lock, t_good, dist, cov, src, vs, xab)
+            _Node(t, p, v_in, v_out, vb, speed_in, speed, R, valid, lock, t_good, dist, cov, src, vs, xab,
+                  p_good=p_good)
         )  # fmt: skip
 
     def _fuse_at_fix_node(self, k: _Node, R: g.Mat3, z, R_meas, lock: bool, vsrc: str) -> None:
@@ -1993,6 +2037,7 @@ class Navigator:
         k.valid, k.lock, k.t_good, k.vsrc, k.fix_only = True, lock, k.t, vsrc, False
         k.src = self._scale_for(k.src, vsrc)
         k.cov = f.covariance_model(np.asarray(k.R).reshape(3, 3))
+        k.p_good = _horizontal_block(k.cov)
 
     def _scale_for(self, src: tuple, vsrc: str) -> tuple:
         """The error sources' covariance ``src`` with the scale factor of the velocity source ``vsrc``: the
@@ -2168,6 +2213,10 @@ class Navigator:
                 Pv = k.cov.velocity_cov(tau)
             if reason is None and t - k.t > self._tol_ns:
                 reason = "dvl_silent"
+        coast = horizontal_sigma_m(P)  # nothing measured a velocity yet: all of it
+        if k.p_good:
+            nn, ne, ee = k.p_good
+            coast = horizontal_sigma_m([P[0] - nn, P[1] - ne, 0.0, P[3] - ne, P[4] - ee, 0.0, 0.0, 0.0, 0.0])
         self._add_source_errors(P, k, p, tau, v_ping, R, dist)
         if reason is None and horizontal_sigma_m(P) > self.config.max_position_sigma_m:
             reason = "position_sigma"  # 'valid' means the position is known within the configured limit
@@ -2176,7 +2225,7 @@ class Navigator:
             p = (p[0], p[1], depth)
             P[2] = P[5] = P[6] = P[7] = 0.0
             P[8] = self.config.depth_sigma_m**2
-        altitude, alt_source, alt_sigma = self._altitude_at(t)
+        altitude, alt_source, alt_sigma, grad = self._altitude_at(t)
         if R is None:
             roll = pitch = yaw = math.nan
             R_arr = np.full((3, 3), math.nan)
@@ -2208,10 +2257,14 @@ class Navigator:
             distance_travelled_m=dist,
             altitude_sigma_m=alt_sigma,
             velocity_source=k.vsrc if valid_v else "none",
+            coast_sigma_m=coast,
+            seafloor_gradient=grad,
         )
 
-    def _altitude_at(self, t: int) -> tuple[float | None, str, float | None]:
-        """``(altitude_m, source, sigma_m)`` at ``t`` by ``altitude_priority``."""
+    def _altitude_at(self, t: int) -> tuple[float | None, str, float | None, tuple[float, float] | None]:
+        """``(altitude_m, source, sigma_m, seafloor_gradient)`` at ``t`` by ``altitude_priority``; the
+        gradient (d depth/d north, d depth/d east) is the source's seafloor plane's, None where the
+        altitude is no plane's."""
         for source in self.config.altitude_priority:
             altitude = self._alt[source].at(t, self._aux_ns)
             if altitude is not None:
@@ -2225,8 +2278,11 @@ class Navigator:
                 sig = self._alt_sigma if source == "dvl" else self._alt_alt_sigma
                 alt_sigma = sig.at(t, self._aux_ns)
                 alt_sigma = alt_sigma if alt_sigma is not None and math.isfinite(alt_sigma) else None
-                return altitude, source, alt_sigma
-        return None, "none", None
+                gn, ge = (h.at(t, self._aux_ns) for h in self._alt_grad[source])
+                ok = alt_sigma is not None and gn is not None and ge is not None
+                grad = (gn, ge) if ok and math.isfinite(gn) and math.isfinite(ge) else None
+                return altitude, source, alt_sigma, grad
+        return None, "none", None, None
 
     def _track_state(self, t, R, omega, rates_source, extrap_s, reason) -> NavState | None:
         """The state from fixes alone (:class:`~.filters.FixTrack`, see there for the numbers), or None
@@ -2267,7 +2323,7 @@ class Navigator:
             R_arr = np.array(R).reshape(3, 3)
             vb = R_arr.T @ np.array([v2[0], v2[1], 0.0]) if known else np.zeros(3)
             Pv = R_arr.T @ Pw @ R_arr  # body: Rᵀ Σ_w R
-        altitude, alt_source, alt_sigma = self._altitude_at(t)
+        altitude, alt_source, alt_sigma, grad = self._altitude_at(t)
         valid_v = bool(known and R is not None)
         return NavState(
             stamp_ns=t, valid=reason is None, invalid_reason=reason,
@@ -2279,6 +2335,7 @@ class Navigator:
             depth_m=depth, depth_source="depth_sensor" if depth is not None else "none",
             bottom_lock=False, distance_travelled_m=float(dist), altitude_sigma_m=alt_sigma,
             velocity_source="fixes" if valid_v else "none",
+            coast_sigma_m=horizontal_sigma_m(P.ravel().tolist()), seafloor_gradient=grad,
         )  # fmt: skip
 
     def _add_source_errors(
@@ -2341,5 +2398,5 @@ class Navigator:
             rates_source=rates_source, velocity_body=np.zeros(3), velocity_valid=False,
             velocity_cov=np.full((3, 3), math.nan), altitude_m=None, altitude_source="none",
             depth_m=depth, depth_source="depth_sensor" if depth is not None else "none",
-            bottom_lock=False, distance_travelled_m=0.0,
+            bottom_lock=False, distance_travelled_m=0.0, coast_sigma_m=math.inf,
         )  # fmt: skip

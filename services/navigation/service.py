@@ -38,6 +38,7 @@ of starting from the origin; the log and ``Health.stats`` (``resume.*``) say whi
 from __future__ import annotations
 
 import bisect
+import math
 import time
 from collections import Counter, deque
 from pathlib import Path
@@ -498,6 +499,13 @@ class NavigationService(Service):
             self.invalid_states[s.invalid_reason or "unknown"] += 1
             if self.invalid_states[s.invalid_reason or "unknown"] in (1, 10, 100):
                 self.log.warning("invalid state at %d: %s", stamp_ns, s.invalid_reason)
+        lat = lon = None
+        origin = self.core.origin
+        if origin is not None and np.isfinite(s.position_ned[:2]).all():
+            la, lo = origin.to_geodetic(float(s.position_ned[0]), float(s.position_ned[1]))
+            lat, lon = float(la), float(lo)
+        seafloor = s.seafloor_depth_m
+        plane = s.seafloor_gradient is not None and seafloor is not None and s.altitude_sigma_m is not None
         msg = NavState.build(
             stamp_ns,
             self.out_seq,
@@ -525,6 +533,13 @@ class NavigationService(Service):
             distance_travelled_m=float(s.distance_travelled_m),
             origin_lat_deg=s.origin_lat_deg,
             origin_lon_deg=s.origin_lon_deg,
+            lat_deg=lat,
+            lon_deg=lon,
+            coast_sigma_m=float(s.coast_sigma_m) if math.isfinite(s.coast_sigma_m) else UNKNOWN_SIGMA,
+            altitude_sigma_m=None if s.altitude_m is None else s.altitude_sigma_m,
+            seafloor_depth_m=float(seafloor) if plane else None,
+            seafloor_gradient=np.array(s.seafloor_gradient, float) if plane else None,
+            seafloor_sigma_m=float(s.altitude_sigma_m) if plane else None,
         )
         self.pub.put(msg)
         self.out_seq += 1
@@ -532,6 +547,7 @@ class NavigationService(Service):
 
 
 UNKNOWN_VARIANCE = 1e12  # m² (or m²/s²): "unknown" in a covariance that must stay finite
+UNKNOWN_SIGMA = 1e6  # m: its square root, for a σ that must stay finite
 
 
 def _finite(value, fill: float) -> np.ndarray:

@@ -414,6 +414,9 @@ def test_an_aris_recording_through_the_bridge_is_navigated_from_its_own_speed_an
         north, east = GeoOrigin(s.origin_lat_deg, s.origin_lon_deg).to_local(float(lat), float(lon))
         d = s.position_ned_m[:2] - [float(north), float(east)]
         assert float(d @ np.linalg.solve(s.position_covariance[:2, :2], d)) < 3.5**2, (seq, d)
+        # the state's own lat/lon is its local position through the origin (within a millimetre)
+        n2, e2 = GeoOrigin(s.origin_lat_deg, s.origin_lon_deg).to_local(s.lat_deg, s.lon_deg)
+        np.testing.assert_allclose([float(n2), float(e2)], s.position_ned_m[:2], atol=1e-3)
     st = wait_until(
         lambda: (h := bus.latest_health("navigation")) and h.stats.get("states.final", 0) >= 90 and h.stats,
         15,
