@@ -151,8 +151,12 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
 def nav_accuracy(
     scenario: Any, seed: int, nav: dict[int, NavState], realism: str | None = None
 ) -> dict[str, Any]:
-    """Dead-reckoned position against the simulator's true pose at each ping (``realism``: the world
-    the bridge simulated, None the scenario's own)."""
+    """Navigated position against the simulator's true pose at each ping (``realism``: the world the
+    bridge simulated, None the scenario's own). A state with a geodetic origin (set by the first position
+    fix) is compared on the Earth: its (north, east) through its origin to WGS 84 and back into the
+    scenario's NED through the scenario's ``origin`` (services.common.geodesy), so a fix's error counts;
+    a state without one is compared in the local frame, its (0, 0) taken as the scenario's."""
+    from .common.geodesy import GeoOrigin
     from .sensor_bridge.sim.simulation import Simulation
 
     if not nav:
@@ -162,6 +166,16 @@ def nav_accuracy(
     stamps = np.array([nav[s].header.stamp_ns for s in seqs])
     truth = np.asarray(sim.true_state(np.array([sim.time_s(int(t)) for t in stamps])).position_ned)
     est = np.array([nav[s].position_ned_m for s in seqs])
+    origins = [(nav[s].origin_lat_deg, nav[s].origin_lon_deg) for s in seqs]
+    geo = np.array([o[0] is not None and o[1] is not None for o in origins])
+    origin_error = None
+    for o in sorted({o for o, g in zip(origins, geo, strict=True) if g}):
+        rows = np.array([x == o for x in origins]) & geo
+        lat, lon = GeoOrigin(*o).to_geodetic(est[rows, 0], est[rows, 1])
+        n, e = sim.origin.to_local(lat, lon)
+        est[rows, 0], est[rows, 1] = n, e
+    if geo.any():  # how far the last state's origin (the first fix's) is from the scenario's
+        origin_error = float(np.hypot(*sim.origin.to_local(*origins[int(np.flatnonzero(geo)[-1])])))
     valid = np.array([nav[s].valid for s in seqs])
     err = np.linalg.norm((est - truth)[:, :2], axis=1)
     travelled = float(np.sum(np.linalg.norm(np.diff(truth[:, :2], axis=0), axis=1)))
@@ -174,6 +188,8 @@ def nav_accuracy(
         "max_position_error_m": round(float(err.max()), 4),
         "final_error_percent_of_distance": round(100.0 * final / travelled, 4) if travelled > 0 else None,
         "extrapolated_states": int(sum(nav[s].extrapolated for s in seqs)),
+        "frame": "geodetic" if geo.all() else ("local" if not geo.any() else "mixed"),
+        "origin_error_m": None if origin_error is None else round(origin_error, 4),
     }
 
 
@@ -481,7 +497,7 @@ def render_report(s: dict[str, Any]) -> str:
                 "",
                 f"![sonar fan with tracks]({t['fan_png']})",
             ]
-    lines += ["", "## Navigation (dead reckoning against ground truth)", ""]
+    lines += ["", "## Navigation (against ground truth)", ""]
     if nav.get("states"):
         pct = nav["final_error_percent_of_distance"]
         lines += [
@@ -492,6 +508,11 @@ def render_report(s: dict[str, Any]) -> str:
             + (f" ({pct} % of distance)" if pct is not None and not math.isnan(pct) else ""),
             f"- largest horizontal error: {nav['max_position_error_m']} m",
         ]
+        if nav.get("origin_error_m") is not None:
+            lines.append(
+                f"- compared on the Earth ({nav['frame']}): the origin from the first fix is "
+                f"{nav['origin_error_m']} m from the scenario's"
+            )
     else:
         lines.append("- no navigation states were received")
     return "\n".join(lines) + "\n"

@@ -59,7 +59,7 @@ class _Seq:
 class SimSource:
     """The simulator as a source (ground truth stays inside the simulator; see the demo)."""
 
-    topics = SIM_TOPICS
+    topics: tuple[str, ...] = SIM_TOPICS  # and nav/position where the simulation has position fixes
 
     def __init__(self, scenario: str, seed: int | None = None, realism: str | None = None) -> None:
         from .sim.loading import load_scenario
@@ -68,6 +68,8 @@ class SimSource:
         self.scenario = load_scenario(scenario)
         self.sim = Simulation(self.scenario, seed=seed, realism=realism)
         self.profile = self.sim.profile
+        if len(self.sim.position_fixes):  # GNSS at the surface, USBL (sim/navsensors.py)
+            self.topics = (*SIM_TOPICS, "nav/position")
 
     def messages(self) -> Iterator[tuple[str, Message]]:
         p = self.profile
@@ -155,6 +157,19 @@ class SimSource:
                     "nav/depth",
                     Depth.build(
                         ev.stamp_ns, ev.seq, src, depth_m=float(ev.depth_m), sigma_m=float(ev.sigma_m)
+                    ),
+                )
+            elif kind == "PositionFixSample":
+                yield (
+                    "nav/position",
+                    PositionFix.build(
+                        ev.stamp_ns,
+                        ev.seq,
+                        src,
+                        latitude_deg=float(ev.latitude_deg),
+                        longitude_deg=float(ev.longitude_deg),
+                        horizontal_sigma_m=float(ev.horizontal_sigma_m),
+                        sensor=ev.sensor,
                     ),
                 )
             # TruePose: ground truth, never on the vehicle's bus

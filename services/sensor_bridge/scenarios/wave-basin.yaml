@@ -24,3 +24,5 @@ objects:
   - {id: basket-4, shape: box, position: [12.5, 0.0], size: [0.72, 0.47, 0.33], yaw_deg: 90}
   - {id: basket-5, shape: box, position: [15.0, 0.4], size: [0.72, 0.47, 0.33], yaw_deg: 0}
   - {id: basket-6, shape: box, position: [17.5, -0.2], size: [0.72, 0.47, 0.33], yaw_deg: 0}
+navigation:
+  gnss: {enabled: false}  # under a carriage indoors: no surface GNSS fix; the basin's frame is the origin

@@ -124,7 +124,29 @@ class DepthSample:
     delivered_ns: int | None = None  # reference-clock UTC ns of delivery (None: stamp_ns)
 
 
-Event = TruePose | SonarPing | DvlSample | AttitudeSample | AltimeterSample | DepthSample
+@dataclass(frozen=True)
+class PositionFixSample:
+    """A geodetic fix of the body origin (WGS 84 deg) with the 1-σ of each horizontal axis (m); sensor
+    'gnss' or 'usbl'. ``stamp_ns``: when the vehicle was there; ``delivered_ns``: when the fix reached it."""
+
+    stamp_ns: int
+    seq: int
+    latitude_deg: float
+    longitude_deg: float
+    horizontal_sigma_m: float
+    sensor: str
+    delivered_ns: int | None = None  # reference-clock UTC ns of delivery (None: stamp_ns)
+
+
+Event = TruePose | SonarPing | DvlSample | AttitudeSample | AltimeterSample | DepthSample | PositionFixSample
 
 # Order of events that share a stamp: ground truth first, navigation next, the ping last.
-EVENT_ORDER = {TruePose: 0, AttitudeSample: 1, DvlSample: 2, DepthSample: 3, AltimeterSample: 4, SonarPing: 5}
+EVENT_ORDER = {
+    TruePose: 0,
+    AttitudeSample: 1,
+    DvlSample: 2,
+    DepthSample: 3,
+    AltimeterSample: 4,
+    PositionFixSample: 5,
+    SonarPing: 6,
+}

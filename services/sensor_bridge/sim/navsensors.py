@@ -31,6 +31,23 @@ which leaves every sample bit for bit as it was):
   computer at ``t + latency_s`` on the reference clock (``delivered_ns``), the order in which
   ``Simulation.events()`` hands the samples on. Both stay strictly increasing per sensor (constant offsets
   added to strictly increasing integer times).
+
+Position fixes (``simulate_position_fixes``; only where ``NavigationRealism.position_fixes``, off in
+``ideal``), placed on the Earth through services.common.geodesy.GeoOrigin at the scenario's ``origin``
+(the NED (0, 0)); white horizontal noise of σ per axis, :func:`geodetic_fixes` (shared with the ARIS
+writer's fixes):
+
+* GNSS (``navigation.gnss``): one fix at the surface before the dive, of the horizontal position where
+  the mission starts (the descent is not modelled), stamped at mission start and delivered then: the
+  vehicle holds it when the mission's first sample comes.
+* USBL (``navigation.usbl``, off unless ``interval_s``): a fix at ``first_s + k·interval_s``, its σ
+  ``sigma_floor_m + sigma_slant_fraction·r`` with ``r`` the slant range from the transceiver (3-D, the
+  body origin against the transceiver at its depth); stamped when the vehicle was there, delivered
+  ``2r/c + latency_s`` later (the reply up, the fix back down over the acoustic link, the processing).
+  A fraction ``usbl_outlier_rate`` is off a reflected path: displaced by ``u·r``, ``u`` uniform in
+  [0.05, 0.3], in a uniformly drawn direction (``PositionFixSeries.outlier``, truth only).
+* Stamps and delivery are on the reference clock (a GNSS-disciplined topside, no clock offset); the series
+  is in delivery order.
 """
 
 from __future__ import annotations
@@ -39,11 +56,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.common.geodesy import GeoOrigin
 from services.common.geometry import janus_beam_directions, wrap_angle
 
-from .events import AltimeterSample, AttitudeSample, DepthSample, DvlSample
+from .events import AltimeterSample, AttitudeSample, DepthSample, DvlSample, PositionFixSample
 from .realism import InjectedErrors, NavigationRealism
-from .scenario import AltimeterSpec, AttitudeSpec, DepthSpec, DvlSpec
+from .scenario import AltimeterSpec, AttitudeSpec, DepthSpec, DvlSpec, GnssSpec, UsblSpec
 from .scene import Scene
 from .trajectory import Trajectory
 
@@ -327,4 +345,119 @@ def simulate_depth(
         spec.sigma_m,
         errors.depth_clock_offset_s,
         realism.latency_s,
+    )
+
+
+def geodetic_fixes(
+    origin: GeoOrigin, true_ne: np.ndarray, sigma_m, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fixes of horizontal positions ``true_ne`` (n, 2) (m, local NED of ``origin``) with white noise of
+    ``sigma_m`` per axis (a scalar or one per fix): ``(lat_deg, lon_deg, noisy_ne)``, the noise drawn as
+    one ``standard_normal((n, 2))``."""
+    true_ne = np.asarray(true_ne, float).reshape(-1, 2)
+    sigma = np.asarray(sigma_m, float)
+    sigma = sigma.reshape(-1, 1) if sigma.ndim else sigma
+    noisy = true_ne + sigma * rng.standard_normal(true_ne.shape)
+    lat, lon = origin.to_geodetic(noisy[:, 0], noisy[:, 1])
+    return np.atleast_1d(np.asarray(lat, float)), np.atleast_1d(np.asarray(lon, float)), noisy
+
+
+@dataclass(frozen=True)
+class PositionFixSeries:
+    """Position fixes in delivery order: t_s (n,) when the vehicle was there, delivered_s (n,) when the fix
+    reached it (s since mission start, reference clock), latitude/longitude (n,) deg, sigma_m (n,) per
+    horizontal axis, sensor (n,) 'gnss' | 'usbl', slant_range_m (n,) (NaN for GNSS), outlier (n,) (truth
+    only), true_ne (n, 2) and measured_ne (n, 2) in the scenario's NED (truth only)."""
+
+    t_s: np.ndarray
+    delivered_s: np.ndarray
+    latitude_deg: np.ndarray
+    longitude_deg: np.ndarray
+    sigma_m: np.ndarray
+    sensor: tuple[str, ...]
+    slant_range_m: np.ndarray
+    outlier: np.ndarray
+    true_ne: np.ndarray
+    measured_ne: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_s.size)
+
+    def events(self, start_ns: int):
+        stamps = _stamps(start_ns, self.t_s).tolist()
+        delivered = _stamps(start_ns, self.delivered_s).tolist()
+        for i, (stamp, d) in enumerate(zip(stamps, delivered, strict=True)):
+            yield PositionFixSample(
+                stamp,
+                i,
+                float(self.latitude_deg[i]),
+                float(self.longitude_deg[i]),
+                float(self.sigma_m[i]),
+                self.sensor[i],
+                delivered_ns=d,
+            )
+
+
+def usbl_sigma(spec: UsblSpec, slant_range_m) -> np.ndarray:
+    """1-σ per horizontal axis of a USBL fix at slant range ``r`` (m): ``floor + fraction·r``."""
+    return spec.sigma_floor_m + spec.sigma_slant_fraction * np.asarray(slant_range_m, float)
+
+
+def simulate_position_fixes(
+    gnss: GnssSpec,
+    usbl: UsblSpec,
+    origin: GeoOrigin,
+    traj: Trajectory,
+    end_s: float,
+    rng: np.random.Generator,
+    realism: NavigationRealism | None = None,
+) -> PositionFixSeries:
+    """GNSS at the surface and USBL fixes over ``[0, end_s]`` (see the module docstring); none where the
+    realism has ``position_fixes`` off (the ideal default). GNSS and USBL draw from two streams spawned
+    from ``rng`` (GNSS: 2 normals; USBL: 3 uniforms per fix, outlier pick, magnitude and direction, then
+    2 normals per fix), so one's settings never shift the other's noise."""
+    realism = NavigationRealism() if realism is None else realism
+    on = realism.position_fixes
+    parts: list[tuple] = []  # (t, delivered, lat, lon, true_ne, measured_ne, sigma, sensor, slant, outlier)
+    gnss_rng, usbl_rng = rng.spawn(2)  # one sensor's settings never shift the other's draws
+    if on and gnss.enabled:
+        t0 = np.zeros(1)
+        true0 = traj.state(t0).position_ned[:, :2]
+        lat, lon, meas = geodetic_fixes(origin, true0, gnss.sigma_m, gnss_rng)
+        parts.append((t0, t0, lat, lon, true0, meas, np.full(1, gnss.sigma_m), ["gnss"], np.full(1, np.nan),
+                      np.zeros(1, bool)))  # fmt: skip
+    if on and usbl.interval_s is not None:
+        first = usbl.interval_s if usbl.first_s is None else usbl.first_s
+        t_u = sample_times(1.0 / usbl.interval_s, first, end_s)
+        p = traj.state(t_u).position_ned.reshape(-1, 3)
+        xcvr = np.array([*usbl.transceiver_ne_m, usbl.transceiver_depth_m], float)
+        r = np.linalg.norm(p - xcvr, axis=1)
+        sigma = usbl_sigma(usbl, r)
+        # outliers first (3 uniforms per fix, whatever the rate), then the noise (geodetic_fixes)
+        pick, mag, ang = usbl_rng.uniform(size=(3, t_u.size))
+        outlier = pick < realism.usbl_outlier_rate
+        d = ((0.05 + 0.25 * mag) * r * outlier)[:, None] * np.column_stack(
+            [np.cos(2 * np.pi * ang), np.sin(2 * np.pi * ang)]
+        )
+        lat, lon, meas = geodetic_fixes(origin, p[:, :2] + d, sigma, usbl_rng)
+        delivered = t_u + 2.0 * r / usbl.sound_speed_mps + usbl.latency_s
+        parts.append((t_u, delivered, lat, lon, p[:, :2], meas, sigma, ["usbl"] * t_u.size, r, outlier))
+    if not parts:
+        e = np.zeros(0)
+        return PositionFixSeries(e, e, e, e, e, (), e, np.zeros(0, bool), np.zeros((0, 2)), np.zeros((0, 2)))
+    t, deliv, lat, lon, true_ne, meas, sig, sensors, slant, outl = (
+        np.concatenate([np.asarray(q[k]) for q in parts]) for k in range(10)
+    )
+    order = np.argsort(deliv, kind="stable")
+    return PositionFixSeries(
+        t[order],
+        deliv[order],
+        lat[order],
+        lon[order],
+        sig[order],
+        tuple(str(x) for x in sensors[order]),
+        slant[order],
+        outl[order].astype(bool),
+        true_ne[order],
+        meas[order],
     )

@@ -222,6 +222,19 @@ class NavigationRealism(_Knobs):
         description="Sigma of a constant clock offset of each navigation stream against the sonar's (s). "
         "Realistic 0.005: NTP-disciplined clocks on one vehicle.",
     )
+    position_fixes: bool = Field(
+        False,
+        description="The position sensors the scenario declares speak (navigation.gnss: a fix at the "
+        "surface before the dive; navigation.usbl: fixes every interval_s). Off in ideal (dead reckoning "
+        "from a known origin, as before fixes existed); on in realistic and harsh.",
+    )
+    usbl_outlier_rate: float = Field(
+        0.0,
+        ge=0.0,
+        le=0.5,
+        description="Fraction of USBL fixes taken off a reflected path (surface, hull): displaced by 5-30 % "
+        "of the slant range in a random direction, σ as usual. Realistic 0.02, an assumption.",
+    )
 
 
 class CalibrationRealism(_Knobs):
@@ -280,6 +293,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "altimeter_outlier_rate": 0.01,
             "latency_s": 0.02,
             "clock_offset_s": 0.005,
+            "position_fixes": True,
+            "usbl_outlier_rate": 0.02,
         },
         "calibration": {"tilt_error_deg": 1.0, "lever_arm_error_m": 0.05, "sound_speed_error_percent": 0.5},
     },
@@ -308,6 +323,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "altimeter_outlier_rate": 0.05,
             "latency_s": 0.05,
             "clock_offset_s": 0.02,
+            "position_fixes": True,
+            "usbl_outlier_rate": 0.1,
         },
         "calibration": {"tilt_error_deg": 2.0, "lever_arm_error_m": 0.1, "sound_speed_error_percent": 1.0},
     },

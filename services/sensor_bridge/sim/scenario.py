@@ -347,6 +347,73 @@ class DepthSpec(_Model):
     bias_m: float = Field(0.0, description="Constant depth bias (m).")
 
 
+class GnssSpec(_Model):
+    """One GNSS fix at the surface, taken before the dive (navsensors.simulate_position_fixes).
+
+    The simulated mission starts submerged, on its trajectory; the descent is not modelled. The fix is of
+    the horizontal position where the mission starts (the vehicle sat at the surface above it before it
+    dived straight down), stamped at mission start and in the vehicle's hands then (delivered at its
+    stamp). It is published only where the realism lets position sensors speak
+    (``navigation.position_fixes``, off in ``ideal``)."""
+
+    enabled: bool = Field(True, description="The vehicle takes a GNSS fix at the surface before the dive.")
+    sigma_m: float = Field(
+        2.5,
+        gt=0,
+        le=100,
+        description="1-σ of each horizontal axis (m). 2.5: the metre-level open-sky error of an "
+        "uncorrected single-frequency consumer receiver (no SBAS, RTK or PPP); an assumption of its class, "
+        "not a data sheet.",
+    )
+
+
+class UsblSpec(_Model):
+    """USBL fixes from a transceiver on a ship or buoy (navsensors.simulate_position_fixes).
+
+    σ of each horizontal axis is ``sigma_floor_m + sigma_slant_fraction · r``, ``r`` the slant range from
+    the transceiver to the vehicle. Each fix is stamped when the vehicle was there (the transponder's
+    reply) and reaches the vehicle ``2 r / sound_speed_mps + latency_s`` later: the reply's way up, the
+    fix's way back down over the acoustic link, and the topside's processing and the modem's message."""
+
+    interval_s: float | None = Field(
+        None, gt=0, le=3600, description="One fix every this many seconds (s); None: no USBL (default)."
+    )
+    first_s: float | None = Field(
+        None, ge=0, description="Time of the first fix after mission start (s); None: one interval in."
+    )
+    sigma_floor_m: float = Field(
+        0.25,
+        gt=0,
+        le=100,
+        description="The part of σ that does not grow with range (m): the topside's own position (a "
+        "differential GNSS on the ship) and the transceiver's alignment. 0.25: decimetres, the class of "
+        "a ship with DGNSS; an assumption.",
+    )
+    sigma_slant_fraction: float = Field(
+        0.005,
+        ge=0,
+        le=0.2,
+        description="The part of σ that grows with slant range (fraction of it). 0.005 (0.5 %): a "
+        "calibrated survey-class USBL on a vessel, between the compact portable systems (percent of slant "
+        "range) and the high-end deep-water ones (tenths of a percent); the order of the class, not a data "
+        "sheet.",
+    )
+    transceiver_ne_m: Vec2 = Field(
+        (0.0, 0.0), description="The transceiver's [north, east] (m, the scenario's NED; a ship on station)."
+    )
+    transceiver_depth_m: float = Field(
+        2.0, ge=0, le=100, description="Depth of the transceiver below the surface (m; a pole or hull mount)."
+    )
+    sound_speed_mps: float = Field(1500.0, gt=1300, lt=1700, description="Sound speed of the acoustic paths.")
+    latency_s: float = Field(
+        1.0,
+        ge=0,
+        le=60,
+        description="Processing and telemetry latency on top of the acoustic travel (s): the topside "
+        "computes the fix and the modem sends it down as a message. 1 s: an assumption.",
+    )
+
+
 class NavigationSpec(_Model):
     """Noise, rates and dropouts of the navigation sensors."""
 
@@ -354,6 +421,15 @@ class NavigationSpec(_Model):
     attitude: AttitudeSpec = Field(default_factory=AttitudeSpec, description="Motion reference unit.")
     altimeter: AltimeterSpec = Field(default_factory=AltimeterSpec, description="Altimeter.")
     depth: DepthSpec = Field(default_factory=DepthSpec, description="Depth sensor.")
+    gnss: GnssSpec = Field(default_factory=GnssSpec, description="GNSS fix at the surface before the dive.")
+    usbl: UsblSpec = Field(default_factory=UsblSpec, description="USBL fixes (off unless interval_s).")
+
+
+class GeoOriginSpec(_Model):
+    """WGS 84 position of the scenario's NED (0, 0) at the surface: where its fixes are placed on Earth."""
+
+    lat_deg: float = Field(43.36, ge=-89, le=89, description="Latitude (deg, north positive).")
+    lon_deg: float = Field(-8.41, ge=-180, le=180, description="Longitude (deg, east positive).")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -380,6 +456,11 @@ class Scenario(_Model):
     clutter: ClutterSpec | None = Field(None, description="Low clutter scattered over a region.")
     vehicle: VehicleSpec = Field(default_factory=VehicleSpec, description="Attitude perturbations.")
     navigation: NavigationSpec = Field(default_factory=NavigationSpec, description="Navigation sensors.")
+    origin: GeoOriginSpec = Field(
+        default_factory=GeoOriginSpec,
+        description="WGS 84 of the NED (0, 0): lat_deg, lon_deg (default 43.36 N, 8.41 W: off A Coruña, "
+        "an arbitrary coastal place; only the position fixes use it).",
+    )
     materials: dict[str, MaterialSpec] = Field(
         default_factory=dict, description="Extra or overriding materials by name."
     )

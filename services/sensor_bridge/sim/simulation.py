@@ -21,7 +21,8 @@ Physics, in twenty lines (items 1-10 are the ``ideal`` world; 11 says what reali
    seafloor (std/mean ≈ 0.523), Rician on hard targets. Same seed → same bytes.
 9. Ground truth (objects, seafloor, true pose at every ping) is read off the same scene and trajectory.
 10. DVL (with bottom-lock dropouts and beam ranges cast into the scene), MRU, altimeter and depth sample the
-    true trajectory at their own rates with their own noise streams (navsensors.py).
+    true trajectory at their own rates with their own noise streams (navsensors.py); GNSS at the surface
+    and USBL give geodetic fixes through the scenario's ``origin`` where the realism lets them speak.
 11. Realism (realism.py): the sensors carry this seed's biases, DVL scale, altimeter outliers, clock
     offsets and latency (navsensors.py); the imager renders the true sonar (``true_profile``: tilt, lever arm
     and sound speed with the seed's calibration errors) while the stack is told the nominal ``profile``, with
@@ -38,6 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
+from services.common.geodesy import GeoOrigin
+
 from .events import EVENT_ORDER, Event, SonarPing, TruePose
 from .imaging import SonarImager
 from .loading import check_scenario, load_scenario
@@ -46,10 +49,12 @@ from .navsensors import (
     AttitudeSeries,
     DepthSeries,
     DvlSeries,
+    PositionFixSeries,
     simulate_altimeter,
     simulate_attitude,
     simulate_depth,
     simulate_dvl,
+    simulate_position_fixes,
 )
 from .profiles import SonarProfile, resolve_profile
 from .realism import InjectedErrors, Realism, RealismSpec, draw_errors, resolve_realism
@@ -62,6 +67,7 @@ from .truth import PingTruth, ping_truth
 STREAM_SONAR, STREAM_DVL, STREAM_ATTITUDE, STREAM_ALTIMETER, STREAM_DEPTH, STREAM_ERRORS = range(6)
 STREAM_WORLD = 6  # seafloor texture and other per-seed features of the world
 STREAM_SPECKLE = 7  # the complex speckle field of each ping (spawn key (7, seq)), shared by neighbours
+STREAM_POSITION = 8  # the position fixes (GNSS, USBL: navsensors.simulate_position_fixes)
 NAV_TAIL_S = 0.5  # navigation runs on this long after the last ping, so every ping can be interpolated
 
 
@@ -122,6 +128,12 @@ class Simulation:
         self.depth: DepthSeries = simulate_depth(
             nav.depth, self.trajectory, end, self._rng(STREAM_DEPTH), knobs, errs
         )
+        self.origin = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg)
+        """WGS 84 of the NED (0, 0) (the scenario's ``origin``): where the position fixes are placed."""
+        self.position_fixes: PositionFixSeries = simulate_position_fixes(
+            nav.gnss, nav.usbl, self.origin, self.trajectory, end, self._rng(STREAM_POSITION), knobs
+        )
+        """GNSS at the surface and USBL fixes (empty unless the realism's ``position_fixes`` is on)."""
 
     def _rng(self, *key: int) -> np.random.Generator:
         return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=tuple(key)))
@@ -210,7 +222,8 @@ class Simulation:
             yield ping
 
     def events(self) -> Iterator[Event]:
-        """Every event of the mission in delivery order (ties: truth, attitude, DVL, depth, altimeter, ping).
+        """Every event of the mission in delivery order (ties: truth, attitude, DVL, depth, altimeter, fix,
+        ping).
 
         A navigation sample comes when it is delivered (``delivered_ns``: measured + latency, on the
         sonar's clock) and carries its sensor's stamp (``stamp_ns``), so with realism a sample may come
@@ -222,6 +235,7 @@ class Simulation:
             self.dvl.events(self.start_ns),
             self.depth.events(self.start_ns),
             self.altimeter.events(self.start_ns),
+            self.position_fixes.events(self.start_ns),
         ]
         return heapq.merge(*streams, key=lambda e: (_delivery_ns(e), EVENT_ORDER[type(e)]))
 

@@ -25,11 +25,13 @@ What goes into the file, and from where (never the ground truth, except where no
   update does, so the header lags by up to a sample period; ``'interpolate'`` interpolates each sensor's
   samples linearly to the ping's time (an ideal, latency-free integration). Either way the header is
   stamped by the sonar's clock: a sensor's own clock offset (realism) does not reach the file.
-* **Latitude/Longitude**: the simulator has no position sensor, so a GNSS/USBL-like one is made here:
-  fixes at ``position_rate_hz`` of the **true** body position plus white horizontal noise of
-  ``position_sigma_m`` per axis (its own random stream, ``SeedSequence(seed, spawn_key=(100,))``),
-  through services.common.geodesy.GeoOrigin at ``origin_lat_lon``; every frame repeats the newest fix
-  and ``GpsTimeAge`` says how old it is (µs, at least 1).
+* **Latitude/Longitude**: the simulator's own fixes (GNSS before the dive, USBL) are too sparse for a
+  header, so a GNSS/USBL-like sensor of the file's own is made here: fixes at ``position_rate_hz`` of
+  the **true** body position plus white horizontal noise of ``position_sigma_m`` per axis (its own
+  random stream, ``SeedSequence(seed, spawn_key=(100,))``; navsensors.geodetic_fixes, the simulator's
+  noise model), through services.common.geodesy.GeoOrigin at ``origin_lat_lon`` (default the
+  scenario's ``origin``); every frame repeats the newest fix and ``GpsTimeAge`` says how old it is (µs,
+  at least 1).
 * **Compass** ``CompassHeading``/``CompassPitch``/``CompassRoll``: the sonar head's attitude, the frame's
   MRU attitude composed with the nominal mount, ``R_world_head = R_world_body·R_body_sonar``
   (geometry.SonarMount); no compass error of its own is added. **SonarTilt**: minus the nominal tilt
@@ -57,6 +59,7 @@ from ..readers.aris_beams import aris_azimuths
 from ..readers.aris_writer import ArisWriter, ping_mode_of_beams
 from .errors import ScenarioError
 from .loading import load_scenario, scenario_from_dict
+from .navsensors import geodetic_fixes
 from .profiles import SonarProfile, resolve_profile
 from .realism import RealismSpec
 from .scenario import Scenario
@@ -238,7 +241,7 @@ def write_aris_from_simulation(
     *,
     seed: int | None = None,
     realism: RealismSpec | str | None = None,
-    origin_lat_lon: tuple[float, float] = (43.36, -8.41),
+    origin_lat_lon: tuple[float, float] | None = None,
     fields: Literal["all"] | Iterable[str] = "all",
     nav_sampling: Literal["hold", "interpolate"] = "hold",
     position_sigma_m: float = 1.0,
@@ -250,7 +253,8 @@ def write_aris_from_simulation(
     """Simulate ``scenario`` (shipped name, YAML path or :class:`Scenario`; ``seed``/``realism`` override
     its own) and write it to ``path`` as an ARIS DDF_05 file with header navigation (module docstring).
 
-    ``origin_lat_lon``: WGS 84 (deg) of the simulator's NED origin. ``fields``: ``'all'`` or names of
+    ``origin_lat_lon``: WGS 84 (deg) of the simulator's NED origin (None: the scenario's ``origin``,
+    43.36, -8.41 unless it names one). ``fields``: ``'all'`` or names of
     :data:`FIELD_GROUPS`. ``frames``: only the first pings (default all). ``reordered=False`` stores the
     samples in the sonar's network order. Returns what was written, with the simulation (for its truth).
     """
@@ -266,7 +270,7 @@ def write_aris_from_simulation(
         raise ScenarioError(None, "position", (position_sigma_m, position_rate_hz), "sigma >= 0, rate > 0")
     sim = Simulation(aris_scenario(scenario, realism), seed=seed)
     p = sim.profile
-    origin = GeoOrigin(float(origin_lat_lon[0]), float(origin_lat_lon[1]))
+    origin = sim.origin if origin_lat_lon is None else GeoOrigin(*(float(x) for x in origin_lat_lon))
     n = sim.n_pings if frames is None else max(0, min(int(frames), sim.n_pings))
     t = sim.ping_times_s[:n]
     stamps = sim.ping_stamps_ns[:n]
@@ -291,12 +295,12 @@ def write_aris_from_simulation(
     R_head = R @ p.mount.rotation
     c_roll, c_pitch, c_yaw = euler_zyx(R_head)
 
-    # a GNSS/USBL-like fix: the true position plus noise (the simulator has no position sensor)
+    # a GNSS/USBL-like fix of the file's own: the true position plus white noise (navsensors.geodetic_fixes,
+    # the simulator's fixes' noise model), at the file's rate (the simulator's own fixes are sparser)
     t_fix = np.arange(0.0, sim.duration_s, 1.0 / position_rate_hz)
     rng = np.random.default_rng(np.random.SeedSequence(sim.seed, spawn_key=(STREAM_POSITION,)))
     true_ne = sim.true_state(t_fix).position_ned[:, :2]
-    noisy = true_ne + position_sigma_m * rng.standard_normal(true_ne.shape)
-    fix_lat, fix_lon = origin.to_geodetic(noisy[:, 0], noisy[:, 1])
+    fix_lat, fix_lon, _ = geodetic_fixes(origin, true_ne, position_sigma_m, rng)
     fix_of_ping = np.searchsorted(t_fix, t, side="right") - 1
 
     ping_mode = ping_mode_of_beams(p.n_beams)
