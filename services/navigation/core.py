@@ -387,10 +387,25 @@ class NavigatorConfig(BaseModel):
     altimeter_below_samples: int = Field(
         3,
         ge=1,
-        description="Consecutive altimeter readings far *below* the seafloor plane that restart it (the "
-        "floor dropped away, or the plane began on an object). Fewer are taken for outliers (a second "
-        "bottom echo at twice the range, sim/navsensors.py) and left out: 3 samples, 0.75 s of a 4 Hz "
-        "altimeter, so one or two wrong echoes in a row do not move the plane.",
+        description="Consecutive altimeter readings far *below* the seafloor plane, and agreeing with each "
+        "other, that restart it (the floor dropped away, or the plane began on an object); see "
+        "altimeter_below_s. Fewer are taken for outliers (a second bottom echo at twice the range, "
+        "sim/navsensors.py) and left out: 3 samples, 0.75 s of a 4 Hz altimeter, so one or two wrong "
+        "echoes in a row do not move the plane. *Agreeing*: a new floor is one level, so a reading "
+        "whose seafloor depth differs from the newest one's by more than seafloor_gate_sigmas of their "
+        "joint σ (plus the altimeter plane's slope prior times the distance between them) is dropped "
+        "from the run. One wrong echo that a recording's header interpolates over several frames (an "
+        "ARIS file written at its frame rate from a slower altimeter) is a ramp, not a level: 1.85, 2.28, "
+        "2.71, 3.11 m over a 1.55 m floor restarted the plane at 2.7 m and lost two of three boxes.",
+    )
+    altimeter_below_s: float = Field(
+        0.5,
+        ge=0,
+        description="The run of agreeing below-floor readings (altimeter_below_samples) must also span this "
+        "long (s) before the plane restarts on it. A second bottom echo agrees with itself from ping to "
+        "ping (twice the range each time), so agreement alone does not tell it from a drop; a real drop "
+        "stays. 0.5 s: the follow-up after a drop is 0.5 m at 1 m/s, a tenth of the altimeter_max_object_m "
+        "that a rise waits for.",
     )
     attitude_from_dvl: Literal["auto", "always", "never"] = Field(
         "auto",
@@ -959,7 +974,9 @@ class Navigator:
         )
         self._alt_floor_t = 0  # stamp (ns) of the altimeter plane's last step
         self._alt_object_m = 0.0  # metres travelled with every altimeter reading on an object, in a row
-        self._alt_below_run = 0  # consecutive altimeter readings far below the plane
+        # consecutive altimeter readings far below the plane that agree with the newest: (t, north, east,
+        # depth, variance) of each seafloor point, positions in the chain's frame
+        self._alt_below: list[tuple[int, float, float, float, float]] = []
         self._alt_alt_sigma = _ScalarHistory()  # 1-σ of each altimeter altitude (NaN: a raw one)
         self._alt_floor_depth = _ScalarHistory()  # the plane's depth under the vehicle (NaN: a raw one)
         u = np.asarray(cfg.altimeter_direction_body, float)
@@ -1180,7 +1197,8 @@ class Navigator:
         pos = self._chain_horizontal_at(t)
         if pos is None:
             floor.reset()  # no velocity: the chain's position stops, the plane's frame with it
-            self._alt_object_m, self._alt_below_run = 0.0, 0
+            self._alt_object_m = 0.0
+            self._alt_below.clear()
         why = "no_depth" if depth is None else "no_attitude" if R is None else ""
         why = why or ("no_position" if pos is None else "")
         if why:
@@ -1210,7 +1228,7 @@ class Navigator:
             bound = floor.gate * float(s[0])
             if nu[0] < -bound:  # shallower than the plane: on an object
                 self.events["altimeter_on_object"] += 1
-                self._alt_below_run = 0
+                self._alt_below.clear()
                 self._alt_object_m += step_m
                 if self._alt_object_m <= cfg.altimeter_max_object_m:
                     return self._altimeter_plane_altitude(depth)
@@ -1218,16 +1236,35 @@ class Navigator:
                 floor.move_to(pos[0], pos[1], 0.0)
                 self.events["altimeter_floor_restarted"] += 1
             elif nu[0] > bound:  # deeper: a wrong echo, or the floor dropped away once confirmed
-                self._alt_below_run += 1
-                if self._alt_below_run < cfg.altimeter_below_samples:
+                here = (pos[0] + offset[0, 0], pos[1] + offset[0, 1])
+                run = self._below_run(t, float(here[0]), float(here[1]), float(z[0]), float(var[0]))
+                span_ns = run[-1][0] - run[0][0]
+                if len(run) < cfg.altimeter_below_samples or span_ns < cfg.altimeter_below_s * 1e9:
                     self.events["altimeter_below_floor"] += 1
                     return self._altimeter_plane_altitude(depth)
+                # the floor dropped away: a new plane from the whole agreeing run, not its newest reading
                 floor.reset()
                 floor.move_to(pos[0], pos[1], 0.0)
                 self.events["altimeter_floor_reacquired"] += 1
-        self._alt_object_m, self._alt_below_run = 0.0, 0
+                offset = np.array([[r[1] - pos[0], r[2] - pos[1]] for r in run])
+                z = np.array([r[3] for r in run])
+                var = np.array([r[4] for r in run])
+        self._alt_object_m = 0.0
+        self._alt_below.clear()
         floor.update(offset, z, var)
         return self._altimeter_plane_altitude(depth)
+
+    def _below_run(self, t: int, north: float, east: float, z: float, var: float) -> list:
+        """Add a below-floor seafloor point to the run and drop the earlier ones that do not agree with
+        it (see ``altimeter_below_samples``); returns the run, oldest first."""
+        cfg = self.config
+        k, slope = cfg.seafloor_gate_sigmas, cfg.altimeter_initial_slope_sigma
+        self._alt_below = [
+            r for r in self._alt_below
+            if abs(r[3] - z) <= k * (math.sqrt(r[4] + var) + slope * math.hypot(r[1] - north, r[2] - east))
+        ]  # fmt: skip
+        self._alt_below.append((t, north, east, z, var))
+        return self._alt_below
 
     def _altimeter_plane_altitude(self, depth: float) -> tuple[float, float]:
         """The altimeter plane's depth under the body origin minus its depth, and that altitude's 1-σ."""

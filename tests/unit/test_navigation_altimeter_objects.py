@@ -154,14 +154,52 @@ def test_a_ledge_is_followed_after_the_documented_distance():
         assert max(abs(a - 1.6) for a in before) < 0.06, rise
         assert max(abs(a - (1.6 - rise)) for a in after) < 0.06, rise
         assert nav.events["altimeter_floor_restarted"] == restarts, rise
-    # and a floor that drops away 0.6 m: altimeter_below_samples readings later the plane follows it
+    # and a floor that drops away 0.6 m: once altimeter_below_samples agreeing readings spanning
+    # altimeter_below_s are below it (6 readings at 10 Hz: 0.5 s), the plane follows it
     world = World(steps=[(30.0, 0.6)])
-    m = cfg.altimeter_below_samples
+    m = max(cfg.altimeter_below_samples, math.ceil(cfg.altimeter_below_s * RATE_HZ) + 1)
+    assert m == 6
     nav, out, _ = run(world, 40.0, altimeter_sigma=0.02, depth_sigma=0.01)
     after = [s.altitude_m for n, _, s in out if n >= 30.0 + m / RATE_HZ * world.speed + 0.05]
     assert max(abs(a - 2.2) for a in after) < 0.06
     assert nav.events["altimeter_floor_reacquired"] == 1
     assert nav.events["altimeter_below_floor"] == m - 1
+
+
+def test_a_wrong_echo_interpolated_over_frames_is_a_ramp_and_does_not_restart_the_plane():
+    # what an ARIS file's header made of one wrong echo (3.1 m over a 1.55 m floor), sampled at the frame
+    # rate from a slower altimeter: a ramp up to it and back (realistic ARIS pass, seed 3). The old
+    # count-only rule restarted the plane at 2.71 m on the third reading
+    ramp = [1.852, 2.280, 2.708, 3.106, 2.692, 2.277, 1.863]
+    nav = Navigator()
+    t0 = 1_700_000_000 * NS
+    for k in range(200):
+        t = t0 + k * NS // 15
+        nav.add_attitude(t, 0.0, 0.0, 0.0)
+        nav.add_ground_velocity(t, (1.0, 0.0, 0.0), frame="earth")
+        nav.add_depth(t, 10.0)
+        nav.add_altitude(t, ramp[k - 100] if 100 <= k < 100 + len(ramp) else 1.55)
+        if 100 <= k < 100 + len(ramp):
+            assert abs(nav.state_at(t).altitude_m - 1.55) < 0.01
+    assert nav.events["altimeter_below_floor"] == len(ramp)
+    assert nav.events["altimeter_floor_reacquired"] == 0
+    assert nav.events["altimeter_on_object"] == 0
+    assert abs(nav.state_at(t).altitude_m - 1.55) < 0.01
+
+
+def test_a_second_bottom_echo_that_agrees_with_itself_must_last_before_the_plane_restarts():
+    # twice the range for 4 readings in a row at 10 Hz (0.3 s < altimeter_below_s): left out
+    nav = Navigator()
+    t0 = 1_700_000_000 * NS
+    for k in range(200):
+        t = t0 + k * NS // 10
+        nav.add_attitude(t, 0.0, 0.0, 0.0)
+        nav.add_ground_velocity(t, (1.0, 0.0, 0.0), frame="earth")
+        nav.add_depth(t, 10.0)
+        nav.add_altitude(t, 3.2 if 150 <= k < 154 else 1.6)
+    assert nav.events["altimeter_below_floor"] == 4
+    assert nav.events["altimeter_floor_reacquired"] == 0
+    assert abs(nav.state_at(t).altitude_m - 1.6) < 0.01
 
 
 def test_one_wrong_echo_far_below_does_not_move_the_plane():
