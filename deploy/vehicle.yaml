@@ -40,12 +40,16 @@ services:
       new_dive: continue   # each `flsight up` is a dive; continue the map of the dives before, or: new
       sonar_lever_arm_m: [0.0, 0.0, 0.0]
       compiled_kernel: false   # true: numba kernel, 2.4x faster (pip install 'flsight[fast]'; compiles at start)
+      max_coast_sigma_m: 0.25      # no points from a ping coasting this far: triggers within 0.5 m at 2σ (issue 18)
+      max_altitude_sigma_m: 0.05   # nor on an altitude this unsure: heights within 0.1 m at 2σ (issue 15)
   detection_trigger:
     enabled: true
     settings:
       db_path: out/vehicle/triggers.sqlite
       look_each_line: true     # raise an object at the scan line that confirms it (a window of the map)
       map_db_path: out/vehicle/map.sqlite   # the mapper's: a restarted trigger rebuilds its grid from it
+      max_coast_sigma_m: 0.25      # the mapper's limits: a line of a ping beyond them places no trigger
+      max_altitude_sigma_m: 0.05
       new_dive: continue   # objects triggered in earlier dives are known, never raised again; or: new
       scenario:
         operators: [operator]   # identities whose acknowledge/veto/abort count (topside: the operator login)

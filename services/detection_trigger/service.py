@@ -18,11 +18,19 @@ and never see those the mapper published while it was down, so an object mapped 
 might never be triggered. With ``map_db_path`` (the mapper's database) it first rebuilds its grid from
 the lines of this dive stored there, then carries on with the published ones (a line that is both is
 merged, not counted twice: :meth:`HeightGrid.add` by ping).
+
+Navigation limits (issue 17 item 2, :mod:`services.common.nav_limits`, the mapper's rule): a ping whose
+navigation state exceeds ``max_coast_sigma_m`` or ``max_altitude_sigma_m`` is remembered, and a scan
+line of that ping is refused (``rejected`` ``line_nav_coast_sigma`` / ``line_nav_altitude_sigma``): no
+trigger is placed from it, whatever the mapper's own limits let through. The state machine still steps
+on such a state (its clock and timeouts must run; the vehicle flies on the same navigation), counted in
+``stats.nav_over_limit_states`` with the health ``degraded`` (condition ``navigation``) while they last.
 """
 
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from pathlib import Path
 from typing import Literal
 
@@ -36,6 +44,7 @@ from schemas.trigger import InspectionTrigger, MissionCommand, OperatorCommand, 
 
 from ..common.config import ServiceSettings
 from ..common.heightgrid import HeightGrid, MapInputError
+from ..common.nav_limits import nav_refusal
 from ..common.pingjoin import FirstPerPing
 from ..common.service import Fifo, QueryLimits, Service, int_param, query_params
 from ..seafloor_mapper.store import MapStore, StoreError
@@ -106,6 +115,21 @@ class TriggerSettings(ServiceSettings):
         description="look_each_line: how far beyond the scan line an object may extend and still be raised "
         "from the window (m); larger costs a larger window.",
     )
+    max_coast_sigma_m: float = Field(
+        0.25,
+        ge=0,
+        description="A scan line of a ping whose navigation state (as the trigger got it) has a coast σ "
+        "(NavState.coast_sigma_m, the horizontal error accrued since velocity over ground was last "
+        "measured) above this (m) is refused (rejected line_nav_coast_sigma). 0.25, the mapper's: a "
+        "trigger must lie within 0.5 m of its object (issue 18), 2σ = 0.5 m.",
+    )
+    max_altitude_sigma_m: float = Field(
+        0.05,
+        ge=0,
+        description="...and one whose altitude σ is above this (m; rejected line_nav_altitude_sigma). "
+        "0.05, the mapper's: heights are altitudes minus drops, and nothing under 0.1 m may trigger "
+        "(issue 15): 2σ under 0.1 m. An altitude without σ passes.",
+    )
     max_store_replies: int = Field(
         200,
         ge=1,
@@ -118,6 +142,11 @@ class TriggerSettings(ServiceSettings):
         description="Queries answered on trigger/store (one token bucket for every querier: Zenoh does not "
         "tell the service who asks); the others are refused at once (rate_limited, busy).",
     )
+
+
+_NAV_PING_MEMORY = 4096
+"""Pings whose over-limit state is remembered until its scan line comes: the mapper publishes a line
+within a commit (commit_every_s 0.5 s, 20 lines), far fewer pings than this at any sonar rate."""
 
 
 def _to_message(ev: TriggerEvent, seq: int, source: str, fallback_down: float) -> InspectionTrigger:
@@ -163,6 +192,9 @@ class TriggerService(Service):
         # trigger status) takes a restarted service's messages as new
         self.out_seq = {"state": self.seq_base, "cmd": self.seq_base, "status": self.seq_base}
         self.unstored: list[tuple[TriggerEvent, int]] = []  # events the store has not taken yet, in order
+        # ping seq -> reason of the states over the navigation limits (the newest nav_ping_memory pings)
+        self.nav_refused: OrderedDict[int, str] = OrderedDict()
+        self.nav_over_limit_states = 0
         self.sent_status: dict[
             str, tuple
         ] = {}  # trigger id -> (status, acknowledged, operator) last published
@@ -225,6 +257,12 @@ class TriggerService(Service):
             return
         if resynced:
             self.next_eval_ns, self.line_stamp_ns = None, 0
+        refused = self.nav_refused.get(m.ping_seq)
+        if refused is not None:  # its ping's navigation was beyond the limits: nothing placed from it
+            limit = "max_coast_sigma_m" if refused == "nav_coast_sigma" else "max_altitude_sigma_m"
+            text = f"scan line of ping {m.ping_seq}: its navigation exceeded {limit}"
+            self.note_error(f"line_{refused}", text)
+            return
         if m.points_ned_m.shape[0]:
             try:
                 self.grid.add(m.points_ned_m, m.heights_m, m.ping_seq)
@@ -249,8 +287,24 @@ class TriggerService(Service):
             return  # the correction of a state taken already: the machine's clock never steps back to it
         stream = "nav/state" if m.ping_seq is not None else "nav/state:dvl"  # each in its own order
         if m.valid and self.admit_stamp(stream, m.header.stamp_ns) is not None:
+            self._judge_nav(m)
             self.nav = m
             self._apply(self.machine.step(m.header.stamp_ns, m.position_ned_m, m.altitude_m))
+
+    def _judge_nav(self, m: NavState) -> None:
+        """Remember a ping whose state exceeds the navigation limits (its scan line will be refused)."""
+        s = self.settings
+        refusal = nav_refusal(m, s.max_coast_sigma_m, s.max_altitude_sigma_m)
+        if refusal is None:
+            self.set_degraded("navigation", None)
+            return
+        self.nav_over_limit_states += 1
+        self.set_degraded("navigation", f"scan lines refused: {refusal[1]}")
+        if m.ping_seq is not None:
+            self.nav_refused[m.ping_seq] = refusal[0]
+            self.nav_refused.move_to_end(m.ping_seq)
+            while len(self.nav_refused) > _NAV_PING_MEMORY:
+                self.nav_refused.popitem(last=False)
 
     def on_operator(self, m: OperatorCommand, key: str) -> None:
         who = self.settings.operator_identity
@@ -459,6 +513,7 @@ class TriggerService(Service):
             "window_triggers": float(self.objects.counters.window_triggers),
             "window_deferred": float(self.objects.counters.window_deferred),
             "window_skipped_lines": float(self.lines_not_looked),
+            "nav_over_limit_states": float(self.nav_over_limit_states),
         }
         return h.model_copy(update={"stats": stats})
 

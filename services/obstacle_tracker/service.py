@@ -13,10 +13,23 @@ Latency: a frame whose state has not come yet goes through the detector at once 
 navigation; the same result as later), so what is left when the state arrives (navigation's
 ``publish_now`` sends it a few ms after the frame) is the tracking; the tracks go out first, then the
 baseline tracker's step, the detections and the flows.
+
+Degraded navigation (issue 17 item 2): obstacle avoidance must go on through a DVL dropout, so the
+tracker refuses no ping for its navigation's σ; it down-weights. The nav-aided filter's process noise
+is built from the state's own uncertainty (:func:`nav_sigma_of`): the body velocity's σ from
+``velocity_covariance`` (which grows as the coast's random walk while navigation holds a velocity
+through a bottom-lock loss), the altitude's from ``altitude_sigma_m``, each never below the
+configured floor (:class:`~.track_types.NavUncertainty`). The flow needs the vehicle's motion, not its
+position, so a state navigation marks invalid only for its position (``position_sigma``, or
+``dvl_silent`` while the held velocity is still valid) still drives it (:func:`flow_view`). Health
+``stats`` count the pings tracked on coasting navigation (``pings_nav_coasting``), on a
+position-invalid state (``pings_nav_position_invalid``), and with no usable navigation at all (the
+image-plane fallback, ``pings_nav_fallback``), and the largest velocity σ used.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import OrderedDict
 from types import SimpleNamespace
@@ -38,6 +51,7 @@ from ..common.service import Fifo, Ring, Service
 from .detection import DetectorConfig, detect_targets
 from .flow import predict_polar
 from .observed_flow import CorrelationConfig, compare_flows, fan_displacement_m, observed_flow
+from .track_types import NavUncertainty
 from .tracking import (
     FieldOfView,
     Scan,
@@ -74,10 +88,38 @@ class TrackerSettings(ServiceSettings):
     sonar_ring: int = Field(16, ge=1, description="Capacity of the sonar-frame ring.")
 
 
+POSITION_ONLY_REASONS = frozenset({"position_sigma", "dvl_silent"})
+"""Navigation's invalid reasons that say the *position* is not known well enough (its σ beyond
+max_position_sigma_m; no DVL sample for nav_tolerance_s while the held velocity is still valid): the
+vehicle's motion, which is all the flow uses, is still known, with the σ the state carries."""
+
+COASTING_SIGMA_M = 0.01
+"""A ping counts as tracked on coasting navigation when its ``coast_sigma_m`` exceeds this (m): with
+DVL lock it stays at millimetres (at most 3 mm on every realistic scenario), and a coast passes 1 cm
+after (3·(0.01)²/q)^(1/3) = 2.5 s at navigation's coast_process_noise q = 2e-5 m²/s³."""
+
+
+def flow_usable(m: NavState) -> bool:
+    """True when the state's motion may drive the flow: valid, or invalid for its position alone
+    (:data:`POSITION_ONLY_REASONS`) with a valid velocity."""
+    return bool(m.valid) or (m.invalid_reason in POSITION_ONLY_REASONS and bool(m.velocity_valid))
+
+
+def nav_sigma_of(m: NavState, base: NavUncertainty) -> NavUncertainty:
+    """``base`` (nav_from_state's: velocity σ from the state's covariance) with the state's altitude σ
+    where it is larger: the state's σ down-weights the flow, never sharpens it below the configured
+    floor (the floor also holds what the state does not: the seafloor's roughness under the target)."""
+    alt = m.altitude_sigma_m
+    if alt is None or not math.isfinite(alt) or alt <= base.altitude_sigma_m:
+        return base
+    return dataclasses.replace(base, altitude_sigma_m=float(alt))
+
+
 def _core_view(m: NavState) -> SimpleNamespace:
-    """The bus NavState under the field names of the navigation core, which the tracking core reads."""
+    """The bus NavState under the field names of the navigation core, which the tracking core reads;
+    ``valid`` is :func:`flow_usable` (the tracking core reads it as "the motion is known")."""
     return SimpleNamespace(
-        valid=m.valid,
+        valid=flow_usable(m),
         velocity_valid=m.velocity_valid,
         altitude_m=m.altitude_m,
         roll=m.roll_rad,
@@ -104,6 +146,9 @@ class TrackerService(Service):
         self.out_seq = dict.fromkeys(("det", "flow", "tracks", "alert"), self.seq_base)
         # seq -> (amplitude, detections, measurements) of frames whose state has not come yet (on_frame)
         self._early: OrderedDict[int, tuple] = OrderedDict()
+        # pings by the navigation they were tracked on (module docstring); the largest velocity σ used
+        self.nav_pings = dict.fromkeys(("coasting", "position_invalid", "fallback"), 0)
+        self.max_velocity_sigma = 0.0
 
     def setup(self) -> None:
         self.pub_det = self.publisher("tracker/detections")
@@ -197,6 +242,8 @@ class TrackerService(Service):
         amp, found, meas = early if early is not None else self._detect(frame)
         dets = list(found.detections)
         nav, sigma = nav_from_state(_core_view(state))
+        sigma = nav_sigma_of(state, sigma)
+        self._count_nav(state, nav, sigma)
         if meas and nav is not None:
             keep = inside_effective_region(
                 [x.range_m for x in meas],
@@ -223,6 +270,16 @@ class TrackerService(Service):
         self.publish_detections(frame, dets, fan)
         self.publish_flows(frame, amp, fan, mount, nav)
         self.prev = (frame, amp, dets, nav)
+
+    def _count_nav(self, state: NavState, nav, sigma: NavUncertainty) -> None:
+        if nav is None:
+            self.nav_pings["fallback"] += 1
+            return
+        if not state.valid:
+            self.nav_pings["position_invalid"] += 1
+        if state.coast_sigma_m > COASTING_SIGMA_M:
+            self.nav_pings["coasting"] += 1
+        self.max_velocity_sigma = max(self.max_velocity_sigma, sigma.velocity_sigma_mps)
 
     def publish_detections(self, frame: SonarFrame, dets: list, fan: FanGeometry) -> None:
         items = []
@@ -350,6 +407,10 @@ class TrackerService(Service):
         stats: dict[str, float] = {
             "tracks_confirmed": float(len(self.confirmed_ids)),
             "nav_later_states": float(self.join.later_states),
+            "pings_nav_coasting": float(self.nav_pings["coasting"]),
+            "pings_nav_position_invalid": float(self.nav_pings["position_invalid"]),
+            "pings_nav_fallback": float(self.nav_pings["fallback"]),
+            "nav_velocity_sigma_mps.max": float(self.max_velocity_sigma),
         }
         for name, tr in self.trackers.items():
             rms = tr.prediction_rms_m()

@@ -9,6 +9,12 @@ killed; a restarted mapper reopens the store and carries on. Queries on ``mapper
 ``?region=n0,n1,e0,e1`` answers the points inside, ``?grid`` the height grid; both capped in size
 (``max_region_points``, ``max_grid_cells``) and in rate (``queries``), a bad one refused with a typed
 error (:class:`~schemas.errors.QueryRefused`).
+
+A ping is mapped only on navigation within the mapper's own limits (issue 17 item 2,
+:mod:`services.common.nav_limits`): coast σ at most ``max_coast_sigma_m``, altitude σ at most
+``max_altitude_sigma_m``. A ping beyond them maps nothing, is counted (``rejected``
+``frame_nav_coast_sigma`` / ``frame_nav_altitude_sigma``, logged at a low rate), and the health says
+``degraded`` (condition ``navigation``) until a ping within them comes.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from ..common.beampattern import KNOWN_PATTERNS, ElevationPattern, pattern_for_d
 from ..common.config import ServiceSettings
 from ..common.geometry import SonarMount, rotation_zyx
 from ..common.heightgrid import HeightGrid, coarsen_grid
+from ..common.nav_limits import altitude_sigma_unknown, nav_refusal
 from ..common.pingjoin import PingJoiner
 from ..common.service import Fifo, QueryLimits, Ring, Service, floats_param, int_param, query_params
 from .highlight import (
@@ -88,6 +95,29 @@ class MapperSettings(ServiceSettings):
     check_object_height_m: float = Field(
         0.2, gt=0, description="Smallest object height the detectability check must still see (m)."
     )
+    max_coast_sigma_m: float = Field(
+        0.25,
+        ge=0,
+        description="A ping whose navigation's coast σ (NavState.coast_sigma_m: the horizontal error accrued "
+        "since velocity over ground was last measured, what misplaces this ping's points against the "
+        "earlier pings') exceeds this (m) maps nothing (rejected frame_nav_coast_sigma). 0.25: a trigger "
+        "must lie within 0.5 m of its object (issue 18's floor), so a ping may misplace its points by at "
+        "most 0.5 m at 2σ. Realistic scenarios publish at most 0.053 m (survey, its 5 s and 1.5 s DVL "
+        "dropouts); a dropout reaches 0.25 m after (3·0.25²/q)^(1/3) = 21 s at navigation's "
+        "coast_process_noise q = 2e-5 m²/s³. Not the absolute position σ: a heading bias grows that with "
+        "the distance from the start while the map stays locally consistent.",
+    )
+    max_altitude_sigma_m: float = Field(
+        0.05,
+        ge=0,
+        description="A ping whose altitude σ (NavState.altitude_sigma_m) exceeds this (m) maps nothing "
+        "(rejected frame_nav_altitude_sigma): an echo's height is the altitude minus its drop, so an "
+        "altitude error is a height error. 0.05: nothing under 0.1 m may trigger and 0.2 m objects must "
+        "(issue 15), so 2σ stays under 0.1 m. Realistic scenarios publish 0.011-0.022 m (median), at most "
+        "0.035 m except shipwreck's pass over the hull (up to 0.059 m; 11 of its 400 pings refused). An "
+        "altitude without σ (a median of DVL beams, a raw altimeter range) is mapped and counted "
+        "(stats altitude_sigma_unknown).",
+    )
     sonar_ring: int = Field(64, ge=1, description="Capacity of the sonar-frame ring.")
     store_retry_s: float = Field(
         5.0, gt=0, description="A map file that cannot be opened (read-only, missing disk) is tried again "
@@ -130,6 +160,7 @@ class MapperService(Service):
         self.frames = 0
         self.rejected_frames = 0
         self.unknown_patterns: set[str] = set()  # sonar models mapped as hard-edged beams
+        self.altitude_sigma_unknown = 0  # pings mapped on an altitude without σ (nav_limits)
         self.unpublished: dict[int, ScanLine] = {}
         self.last_summary = 0.0
 
@@ -238,6 +269,13 @@ class MapperService(Service):
         if not nav.valid or nav.altitude_m is None:
             self._reject("nav_invalid", f"ping {frame.header.seq}: {nav.invalid_reason or 'no altitude'}")
             return
+        refusal = nav_refusal(nav, s.max_coast_sigma_m, s.max_altitude_sigma_m)
+        if refusal is not None:  # mapped, its points would sit off the earlier pings' (nav_limits)
+            reason, text = refusal
+            self._reject(reason, f"ping {frame.header.seq}: {text}")
+            self.set_degraded("navigation", f"pings refused: {text}")
+            return
+        self.set_degraded("navigation", None)
         tilt = math.radians(s.sonar_tilt_deg) if s.sonar_tilt_deg is not None else frame.tilt_rad
         if tilt is None:
             self._reject("geometry_missing", f"ping {frame.header.seq}: no tilt in the frame or the settings")
@@ -300,6 +338,7 @@ class MapperService(Service):
             self.publish_durable(outcome.committed)
             return
         self.frames += 1
+        self.altitude_sigma_unknown += altitude_sigma_unknown(nav)
         self.grid.add(line.points_ned, line.heights_m, outcome.line)
         self.unpublished[seq] = ScanLine.build(
             frame.header.stamp_ns,
@@ -416,6 +455,7 @@ class MapperService(Service):
             "rejected_frames": float(self.rejected_frames),
             "nav_later_states": float(self.join.later_states),
             "sonars_without_pattern": float(len(self.unknown_patterns)),
+            "altitude_sigma_unknown": float(self.altitude_sigma_unknown),
         }
         return h.model_copy(update={"stats": stats})
 
