@@ -77,6 +77,7 @@ FIGURES: list[tuple[str, str, str]] = [
     ("navigation.final_position_error_m", "navigation final horizontal error (m)", "max"),
     ("navigation.max_position_error_m", "navigation largest horizontal error (m)", "max"),
     ("navigation.final_error_percent_of_distance", "navigation final error (% of distance)", "max"),
+    ("navigation.origin_error_m", "navigation origin from the first fix, off by (m)", "max"),
     ("duration_s", "run duration (s)", "max"),
 ]
 _AXES = ("x", "y", "z")

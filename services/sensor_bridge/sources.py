@@ -34,7 +34,8 @@ __all__ = [
     "SENSOR_TOPICS",
 ]
 
-# what the simulated vehicle carries: a sonar, a DVL, an MRU, an altimeter and a depth sensor
+# what the simulated vehicle carries: a sonar, a DVL, an MRU, an altimeter and a depth sensor (a
+# SimSource whose simulation has position fixes, GNSS or USBL, adds nav/position to its own topics)
 SIM_TOPICS = ("sonar/frame", "nav/dvl", "nav/attitude", "nav/altitude", "nav/depth")
 # what a bridge may publish: a recording may also carry a position fix and a velocity that is no DVL's
 SENSOR_TOPICS = (*SIM_TOPICS, "nav/position", "nav/velocity")
