@@ -248,3 +248,40 @@ def test_tracker_uses_states_invalid_for_their_position_only(
     assert flow_usable(state) is usable
     nav, _ = nav_from_state(_core_view(state))
     assert (nav is not None) is usable
+
+
+def test_velocity_sigma_reaches_the_flow_noise_as_variance_propagation():
+    """The nav-aided EKF's velocity term is the linear propagation of the velocity's σ through the flow:
+    Q_v = σ_v² Σ_i g_i g_iᵀ, g_i = ∂(d', δ')/∂v_i, here by central differences of the flow's prediction
+    with the velocity moved along each body axis. The state's coasting σ (30 s at q = 2e-5 on a locked
+    0.0126 m/s) then costs that much more prediction variance than the locked one, in proportion."""
+    from services.common.geometry import SonarMount
+    from services.obstacle_tracker.flow import NavKinematics
+    from services.obstacle_tracker.track_management import LiveTrack
+    from services.obstacle_tracker.track_models import NavAidedPredictor
+    from services.obstacle_tracker.track_types import Scan
+
+    mount = SonarMount(tilt_rad=math.radians(25.0), lever_arm_m=(0.3, 0.0, 0.1))
+    pred = NavAidedPredictor(mount)
+    dt, x0 = 0.2, np.array([8.0, 0.15, 0.3])
+
+    def step(v, sigma_v):
+        nav = NavKinematics(
+            roll=0.02, pitch=-0.03, yaw=0.4, omega_body=np.array([0.0, 0.0, 0.05]),
+            velocity_body=np.asarray(v, float), altitude_m=3.0,
+        )  # fmt: skip
+        unc = NavUncertainty(velocity_sigma_mps=sigma_v)
+        t = LiveTrack(0, x0.copy(), np.eye(3) * 1e-4)
+        pred.predict([t], dt, Scan(0, (), nav, unc), Scan(int(dt * 1e9), (), nav, unc))
+        assert not t.nav_degraded
+        return np.asarray(t.x_prior, float), np.asarray(t.Q, float)
+
+    v = np.array([1.0, 0.05, 0.02])
+    _, Q0 = step(v, 0.0)
+    eps = 1e-4
+    G = np.array([(step(v + eps * e, 0.0)[0] - step(v - eps * e, 0.0)[0])[:2] / (2 * eps) for e in np.eye(3)])
+    locked, coasting = 0.0126, math.sqrt(0.0126**2 + 2e-5 * 30.0)
+    for sigma_v in (locked, coasting):
+        _, Q = step(v, sigma_v)
+        np.testing.assert_allclose((Q - Q0)[:2, :2], sigma_v**2 * G.T @ G, rtol=1e-3, atol=1e-12)
+    assert coasting**2 / locked**2 > 4.7  # the coast's velocity variance, ×4.8, reaches the filter
