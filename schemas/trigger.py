@@ -77,6 +77,11 @@ class OperatorCommand(Message):
     SCHEMA = "flsight.trigger.OperatorCommand"
     FRAME_ID = "world"
 
-    action: Literal["acknowledge", "veto", "abort"] = Field(description="What the operator decided.")
-    trigger_id: str | None = IdField(None, description="Trigger it applies to (None for abort).")
+    action: Literal["acknowledge", "veto", "abort", "reset_navigation"] = Field(
+        description="What the operator decided. 'reset_navigation' is navigation's: after a restart "
+        "without a usable state, accept the origin as the vehicle's position (services/navigation)."
+    )
+    trigger_id: str | None = IdField(
+        None, description="Trigger it applies to (None for abort and reset_navigation)."
+    )
     operator: str = IdField(description="Operator identity.")

@@ -336,6 +336,8 @@ class ScenarioMachine:
             )
         out = ScenarioOutput()
         now_ns = int(now_ns)
+        if action == "reset_navigation":
+            return out  # navigation's command (services/navigation), not the trigger's
         if action == "abort":
             if self.state in ("APPROACH", "INSPECT"):
                 out.extend(self._to_return(now_ns, "abort", "aborted"))

@@ -1028,6 +1028,26 @@ class Navigator:
         if cfg.origin_lat_deg is not None and cfg.origin_lon_deg is not None:
             self.origin = GeoOrigin(float(cfg.origin_lat_deg), float(cfg.origin_lon_deg))
             self.origin_source = "config"
+        self.unanchored: str | None = None
+        """``'restart_without_state'`` after a restart of a dive whose stored state could not be used
+        (:meth:`require_fix`): every state is invalid with that reason until a position fix re-anchors
+        the chain or an operator accepts the origin (:meth:`operator_reset`); None otherwise."""
+
+    def require_fix(self, reason: str = "restart_without_state") -> None:
+        """This navigator restarts a dive it has no usable state of (too old, or its gap too long): it
+        integrates from the origin as always, but says so. Every state is invalid (``reason``) until a
+        position fix, fused as the position itself (``'reanchored'``, ``events['fix_after_restart']``),
+        or :meth:`operator_reset`. Never silently from the origin: the map and the triggers would place
+        everything the restart's distance away."""
+        self.unanchored = reason
+        self.events["restart_without_state"] += 1
+
+    def operator_reset(self) -> None:
+        """An operator accepts the origin as the vehicle's position after a restart without state (the
+        vehicle is back at the origin, or the map may start again there): states are valid again."""
+        if self.unanchored is not None:
+            self.events["operator_reset"] += 1
+        self.unanchored = None
 
     # ---------------------------------------------------------------------------------- input
 
@@ -1596,7 +1616,11 @@ class Navigator:
             self.origin_source = "fix"
             outcome = "origin"
         y = np.array([float(c) for c in self.origin.to_local(lat, lon)]) + lag_d
-        if outcome != "origin" and P_pred is not None:
+        if outcome != "origin" and self.unanchored is not None:
+            # a restart that could not resume: the chain runs from the origin, so the fix *is* the position
+            outcome = "reanchored"
+            self.events["fix_after_restart"] += 1
+        elif outcome != "origin" and P_pred is not None:
             nu = y - p_pred
             S = P_pred + R_fix  # S = P + R
             d = float(math.sqrt(max(nu @ np.linalg.solve(S, nu), 0.0)))
@@ -1611,6 +1635,7 @@ class Navigator:
                 outcome = "reanchored"
                 self.events["fix_reanchor"] += 1
         self._fix_rejected_run = 0
+        self.unanchored = None
         self._accept_stamp("position", t)
         self.accepted["position"] += 1
         if chain:
@@ -1890,6 +1915,7 @@ class Navigator:
         gap_ns = t - snap.stamp_ns
         if self._resume_max_gap_ns is not None and gap_ns > self._resume_max_gap_ns:
             self.events["resume_discarded:too_old"] += 1
+            self.require_fix()
             self.resume_outcome = ResumeOutcome(False, "too_old", snap.stamp_ns, t, gap_ns * 1e-9, None)
             return
         f = VelocityFilter(cfg.velocity_process_noise, cfg.initial_position_sigma_m, cfg.max_speed_mps)
@@ -2255,6 +2281,8 @@ class Navigator:
             nn, ne, ee = k.p_good
             coast = horizontal_sigma_m([P[0] - nn, P[1] - ne, 0.0, P[3] - ne, P[4] - ee, 0.0, 0.0, 0.0, 0.0])
         self._add_source_errors(P, k, p, tau, v_ping, R, dist)
+        if reason is None and self.unanchored is not None:
+            reason = self.unanchored  # a restart with no usable state: never silently from the origin
         if reason is None and horizontal_sigma_m(P) > self.config.max_position_sigma_m:
             reason = "position_sigma"  # 'valid' means the position is known within the configured limit
         depth = self._depth.at(t, self._aux_ns)

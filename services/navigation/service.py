@@ -48,6 +48,7 @@ from pydantic import Field
 
 from schemas.nav import Altitude, Attitude, Depth, DvlVelocity, GroundVelocity, NavState, PositionFix
 from schemas.sonar import SonarFrame
+from schemas.trigger import OperatorCommand
 
 from ..common import geometry as g
 from ..common.config import ServiceSettings
@@ -129,7 +130,16 @@ class NavigationSettings(ServiceSettings):
         gt=0,
         description="A stored state written longer ago than this (s, wall clock), or older than this "
         "at the first DVL sample after the restart (s, stamps), is not resumed: navigation starts from "
-        "the origin. Resumed, the position's σ grows by navigator.resume_speed_bound_mps × the gap.",
+        "the origin, and every state is invalid ('restart_without_state') until a position fix places "
+        "the vehicle or the operator accepts the origin (cmd/operator 'reset_navigation'): never silently "
+        "from the origin. Resumed, the position's σ grows by navigator.resume_speed_bound_mps × the gap.",
+    )
+    operator_identity: str | None = Field(
+        "operator",
+        min_length=1,
+        description="Who sends every command on cmd/operator (as detection_trigger.operator_identity: the "
+        "one identity the vehicle router admits there). A 'reset_navigation' signed by anyone else is "
+        "refused and counted (rejected operator_identity). None: take the field as written.",
     )
 
 
@@ -175,6 +185,7 @@ class NavigationService(Service):
         self.subscribe("nav/depth", self.on_depth, Fifo())
         self.subscribe("nav/altitude", self.on_altitude, Fifo())
         self.subscribe("sonar/frame", self.on_frame, Ring(self.settings.sonar_ring))
+        self.subscribe("cmd/operator", self.on_operator, Fifo())
         self.set_tick(0.05)
 
     # --------------------------------------------------------------- durable state
@@ -205,6 +216,13 @@ class NavigationService(Service):
         self.log.info("%s: %s", s.state_path, decision.message)
         if decision.snapshot is not None:
             self.core.resume(decision.snapshot, max_gap_s=s.resume_max_age_s)
+        elif decision.reason == "too_old":  # this dive was navigated before, and that is lost
+            self.core.require_fix()
+            self.log.warning(
+                "restarted dive %s without a usable state: states are invalid (restart_without_state) "
+                "until a position fix or an operator's reset_navigation",
+                s.dive_id,
+            )
 
     def save_state(self) -> None:
         """Write the newest dead-reckoning node (a failed write is counted and navigation goes on)."""
@@ -352,6 +370,25 @@ class NavigationService(Service):
     def on_velocity(self, m: GroundVelocity, key: str) -> None:
         self._queue_chain("velocity", m)
         self.release()
+
+    def on_operator(self, m: OperatorCommand, key: str) -> None:
+        """``reset_navigation``: the operator accepts the origin after a restart without state
+        (:meth:`Navigator.operator_reset`). The trigger's commands (acknowledge, veto, abort) are its own."""
+        if m.action != "reset_navigation":
+            return
+        who = self.settings.operator_identity
+        if who is not None and m.operator != who:  # the sender is `who` (router policy), whatever it wrote
+            self.note_error(
+                "operator_identity",
+                f"reset_navigation on {key} signed {m.operator!r} refused: the only identity the router "
+                f"admits there is {who!r}",
+            )
+            return
+        was = self.core.unanchored
+        self.core.operator_reset()
+        self.log.warning(
+            "reset_navigation by %s: %s", m.operator, f"{was} cleared" if was else "nothing to reset"
+        )
 
     def on_position(self, m: PositionFix, key: str) -> None:
         self._queue_chain("position", m)

@@ -68,7 +68,8 @@ log = logging.getLogger("flsight.topside.web")
 
 SESSION_COOKIE = "flsight_session"
 CSRF_HEADER = "x-flsight-csrf"
-ACTIONS = ("acknowledge", "veto", "abort")
+ACTIONS = ("acknowledge", "veto", "abort", "reset_navigation")
+VEHICLE_ACTIONS = ("abort", "reset_navigation")  # name no trigger
 _HEAD_MAX = 16 * 1024  # bytes of a request's line and headers (h11's limit)
 _SECURITY_HEADERS = {
     "Cache-Control": "no-store",
@@ -559,7 +560,7 @@ class Dashboard:
             raise _Refused(400, str(exc)) from None
         if vid == "*" or tid == "*":
             raise _Refused(400, "a command names one vehicle and one trigger, not '*'")
-        if tid is None and action != "abort":
+        if tid is None and action not in VEHICLE_ACTIONS:
             raise _Refused(400, f"{action} names a trigger (trigger_id)")
         if m.role != "operator":
             raise _Refused(403, "this monitor watches only (role watcher): commands are not sent")

@@ -155,6 +155,12 @@ def test_command_validation_names_what_is_wrong(bus, tmp_path):
         assert status == 400 and "'*'" in body["error"]
         status, body = post_json(mon.url + "api/command", {"vehicle_id": "bad id!", "action": "abort"})
         assert status == 400 and "vehicle_id" in body["error"]
+        # navigation's reset names no trigger: it passes validation and stops at the unknown vehicle
+        reset = {"vehicle_id": "auv1", "action": "reset_navigation"}
+        status, body = post_json(mon.url + "api/command", reset)
+        assert status == 404 and "auv1" in body["error"], body
+        status, body = post_json(mon.url + "api/command", {"vehicle_id": "auv1", "action": "veto"})
+        assert status == 400 and "names a trigger" in body["error"], body
         assert mon.state()["vehicles"] == {}
         # only this dashboard's page may command: a form post or another site's script is refused
         body = json.dumps({"vehicle_id": "auv1", "action": "abort"}).encode()

@@ -39,7 +39,9 @@ def _frame(stamp: int, seq: int) -> SonarFrame:
     )
 
 
-def _publish_leg(session: zenoh.Session, keys, n_pings: int, speed: float = 1.0, pace_s: float = 0.0) -> None:
+def _publish_leg(
+    session: zenoh.Session, keys, n_pings: int, speed: float = 1.0, pace_s: float = 0.0, t0: int = T0
+) -> None:
     """A straight leg north at `speed`: attitude 20 Hz, DVL 5 Hz, pings 2 Hz; ``pace_s`` between messages
     (Zenoh keeps the order of one key's samples, not across keys: a burst may hand the service a frame
     after the samples stamped after it)."""
@@ -49,11 +51,11 @@ def _publish_leg(session: zenoh.Session, keys, n_pings: int, speed: float = 1.0,
     duration_ns = int((n_pings + 1) * 0.5e9)
     events = []
     for i in range(0, duration_ns // 50_000_000 + 1):
-        events.append((T0 + i * 50_000_000, 0, i))
+        events.append((t0 + i * 50_000_000, 0, i))
     for i in range(0, duration_ns // 200_000_000 + 1):
-        events.append((T0 + i * 200_000_000, 1, i))
+        events.append((t0 + i * 200_000_000, 1, i))
     for i in range(1, n_pings + 1):
-        events.append((T0 + i * 500_000_000 + 10_000_000, 2, i - 1))
+        events.append((t0 + i * 500_000_000 + 10_000_000, 2, i - 1))
     for stamp, kind, i in sorted(events):
         if kind == 0:
             m = Attitude.build(stamp, i, "test", roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0)
@@ -305,6 +307,53 @@ def test_a_state_of_another_dive_is_not_resumed_and_the_log_says_why(bus, start_
         t = (s.header.stamp_ns - T0) * 1e-9
         assert s.valid and s.position_ned_m[0] == pytest.approx(t * 1.0, abs=0.02), seq
     assert bus.latest_health("navigation").stats["resume.resumed"] == 0.0
+    assert second.stop() == 0
+
+
+def test_a_restart_without_a_usable_state_is_invalid_until_an_operator_reset(bus, start_service, tmp_path):
+    """Issue 17 item 5: this dive's stored state is older than resume_max_age_s when navigation restarts,
+    so it integrates from the origin, but never silently: every state is invalid (restart_without_state)
+    until the operator's reset_navigation (a position fix would do too: tests/unit/test_navigation_resume).
+    A reset signed by anyone but the router's one operator identity is refused and counted."""
+    from schemas.trigger import OperatorCommand
+
+    cfg = [f"state_path:{tmp_path / 'nav.sqlite'}", "dive_id:test-dive-a", "resume_max_age_s:0.2"]
+    states, sub = _collect_states(bus)
+    first = start_service("navigation", *cfg)
+    _publish_leg(bus.session, bus.keys, n_pings=4)
+    wait_until(lambda: len(states) == 4, 15, "4 nav states")
+    assert all(s.valid for s in states.values())
+    assert first.stop() == 0  # writes the state
+    wait_until(lambda: not bus.is_alive("navigation"), 30, "the first navigation's token to go")
+    time.sleep(0.3)  # the stored state must be older than resume_max_age_s (wall clock) at the restart
+    states.clear()
+    second = start_service("navigation", *cfg)
+    _publish_leg(bus.session, bus.keys, n_pings=4)
+    wait_until(lambda: len(states) == 4, 15, "4 nav states after the restart")
+    assert all(not s.valid and s.invalid_reason == "restart_without_state" for s in states.values()), {
+        k: (s.valid, s.invalid_reason) for k, s in states.items()
+    }
+    assert "without a usable state" in second.output()
+
+    def command(operator: str) -> None:
+        cmd = OperatorCommand.build(
+            time.time_ns(), 1, "topside", action="reset_navigation", operator=operator
+        )
+        bus.session.put(bus.keys.cmd_operator, encode(cmd), encoding=encoding_of(OperatorCommand))
+
+    command("mallory")
+    wait_until(
+        lambda: (h := bus.latest_health("navigation")) and h.rejected.get("operator_identity", 0) >= 1,
+        15,
+        "the forged reset counted in the health",
+    )
+    command("operator")
+    wait_until(lambda: "reset_navigation by operator" in second.output(), 15, "the reset taken")
+    states.clear()
+    _publish_leg(bus.session, bus.keys, n_pings=2, t0=T0 + 3_000_000_000)  # the leg goes on
+    wait_until(lambda: len(states) == 2, 15, "2 nav states after the reset")
+    sub.undeclare()
+    assert all(s.valid for s in states.values()), {k: s.invalid_reason for k, s in states.items()}
     assert second.stop() == 0
 
 

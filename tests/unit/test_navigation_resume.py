@@ -210,15 +210,37 @@ def test_a_gap_longer_than_the_dvl_hold_stops_the_position_and_still_covers_the_
     assert s.velocity_valid and not s.valid and s.invalid_reason == "position_sigma"  # σ over 20 m
 
 
-def test_a_gap_over_the_limit_starts_from_the_origin_and_says_so():
-    resumed = Navigator()
+def test_a_gap_over_the_limit_starts_from_the_origin_flagged_invalid_until_a_fix():
+    # issue 17 item 5: never silently from the origin
+    resumed = Navigator(NavigatorConfig(origin_lat_deg=43.0, origin_lon_deg=5.0))
     resumed.resume(_snapshot_at(20.0), max_gap_s=60.0)
     _leg(resumed, 100.0, 110.0)
     out = resumed.resume_outcome
     assert not out.resumed and out.reason == "too_old" and out.gap_s > 60.0
     assert resumed.events["resume_discarded:too_old"] == 1
     s = resumed.state_at(109 * NS)
-    assert s.valid and float(np.linalg.norm(s.position_ned[:2])) < 1.2 * 9.0 + 0.1  # from the origin
+    assert float(np.linalg.norm(s.position_ned[:2])) < 1.2 * 9.0 + 0.1  # integrated from the origin
+    assert not s.valid and s.invalid_reason == "restart_without_state"
+    # a fix far from where the origin start puts the vehicle (300 m): not gated out, it *is* the position
+    north, east = 300.0, -40.0
+    lat, lon = resumed.origin.to_geodetic(north, east)
+    assert resumed.add_position_fix(110 * NS, float(lat), float(lon), 2.0) == "reanchored"
+    assert resumed.events["fix_after_restart"] == 1 and resumed.unanchored is None
+    _leg(resumed, 110.0, 115.0)
+    s = resumed.state_at(114 * NS)
+    assert s.valid, s.invalid_reason
+    along = 1.2 * 4.0 * np.array([math.cos(0.4), math.sin(0.4)])
+    np.testing.assert_allclose(s.position_ned[:2], np.array([north, east]) + along, atol=0.05)
+    assert math.sqrt(s.position_cov[0, 0]) == pytest.approx(2.0, abs=0.3)  # the fix's σ, grown 4 s
+
+
+def test_an_operator_reset_accepts_the_origin_after_a_restart_without_state():
+    nav = Navigator()
+    nav.require_fix()
+    _leg(nav, 0.0, 5.0)
+    assert nav.state_at(4 * NS).invalid_reason == "restart_without_state"
+    nav.operator_reset()
+    assert nav.state_at(4 * NS).valid and nav.events["operator_reset"] == 1
 
 
 def test_a_dvl_clock_behind_the_stored_state_keeps_the_position_and_forgets_the_velocity():
