@@ -371,3 +371,35 @@ def test_a_lagged_fix_is_moved_along_the_dead_reckoning_and_fused_at_the_newest_
     assert np.abs(z).max() < 4.0
     s = nav.state_at(T0 + 200 * S)
     assert abs(s.position_ned[1] - _in_frame(nav, 0.0, 200.0)[1]) < 1.0  # the velocity alone: 6 m short
+
+
+def test_with_no_error_sources_a_fix_update_is_filterpys_kalman_update_of_the_position_rows():
+    """The fix update (``Navigator._fix_update``) is a Schmidt-Kalman update: the position corrected, the
+    velocity and the error sources' parameters *considered*. With every error source off it must equal,
+    row for row on the position, filterpy's ``KalmanFilter.update`` of the joint ``[p, v]`` state with
+    ``H = [I₂ 0]`` (a full update also corrects ``v``; the consider form leaves it: only rows 0-1 of
+    ``P`` and ``x`` are compared)."""
+    from filterpy.kalman import KalmanFilter
+
+    from tests.unit.test_navigation_coast import QUIET
+
+    cfg = {**QUIET, "dvl_velocity_sigma_mps": 0.02, "velocity_process_noise": 1e-3}
+    nav = Navigator(NavigatorConfig(**cfg))
+    _fix(nav, 0, 0.0, 0.0, 1.0)  # the origin
+    for i in range(101):  # 20 s north-east at 1 m/s, DVL 5 Hz, turning slowly
+        t = i * S // 5
+        nav.add_attitude(T0 + t, 0.0, 0.0, 0.3 + 0.01 * i * 0.2)
+        nav.add_dvl(T0 + t, (1.0, 0.05, 0.0), True, frame="body")
+    k = nav._nodes[-1]
+    P0, x0 = nav._filter.P.copy(), np.array([*k.p, *nav._filter.velocity_body])
+    kf = KalmanFilter(dim_x=6, dim_z=2)
+    kf.x, kf.P = x0.reshape(6, 1).copy(), P0.copy()
+    kf.H = np.hstack([np.eye(2), np.zeros((2, 4))])
+    kf.R = np.eye(2) * 1.5**2
+    y = x0[:2] + np.array([2.0, -1.5])  # a fix off the dead reckoning, within the gate
+    kf.update(y.reshape(2, 1))
+    lat, lon = nav.origin.to_geodetic(y[0], y[1])
+    assert nav.add_position_fix(k.t, float(lat), float(lon), 1.5) == "updated"
+    k = nav._nodes[-1]
+    np.testing.assert_allclose(k.p[:2], kf.x[:2, 0], atol=1e-6)
+    np.testing.assert_allclose(nav._filter.P[0:2, :], kf.P[0:2, :], rtol=1e-9, atol=1e-12)
