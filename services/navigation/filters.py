@@ -28,7 +28,6 @@ import bisect
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 __all__ = ["FixTrack", "VelocityFilter", "PositionCovarianceModel", "SeafloorTracker", "SourceErrorModel"]
 
@@ -80,6 +79,10 @@ class VelocityFilter:
     def __init__(self, q: float, initial_position_sigma_m: float, unknown_velocity_sigma_mps: float) -> None:
         self.q = float(q)
         self.unknown_velocity_var = float(unknown_velocity_sigma_mps) ** 2
+        # imported here, not with the module: filterpy pulls in scipy.stats (about 1 s of CPU), which a
+        # process that only reads navigation's settings (the launcher's check) need not pay
+        from filterpy.kalman import KalmanFilter
+
         kf = KalmanFilter(dim_x=6, dim_z=3)
         kf.x = np.zeros((6, 1))
         kf.P = np.diag([initial_position_sigma_m**2] * 3 + [self.unknown_velocity_var] * 3)

@@ -4,6 +4,10 @@ Gate ``yᵀS⁻¹y ≤ γ`` (χ² with 2 degrees of freedom, :func:`chi2_gate_2d
 ``S = HPHᵀ + R``; then the assignment of least total cost over all tracks and detections at once
 (:class:`GlobalNearestNeighbour`, not greedy), "not assigned" allowed at the gate's cost, solved by
 scipy's ``linear_sum_assignment`` (:func:`solve_assignment`).
+
+``scipy.optimize`` is imported at the first assignment, not with this module: importing it costs about
+0.4 s of CPU (2-core development VM), which every process that only reads the tracker's settings (the
+launcher's check of a deploy file before it starts anything) would otherwise pay.
 """
 
 from __future__ import annotations
@@ -12,7 +16,6 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from .track_types import TrackingInputError
 
@@ -25,6 +28,13 @@ def chi2_gate_2dof(probability: float) -> float:
     if not 0.0 < p < 1.0:
         raise TrackingInputError(f"gate probability must be in (0, 1), got {probability}")
     return -2.0 * math.log1p(-p)
+
+
+def _linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """scipy's ``linear_sum_assignment``, imported on first use (see the module docstring)."""
+    from scipy.optimize import linear_sum_assignment
+
+    return linear_sum_assignment(cost)
 
 
 def solve_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -42,7 +52,7 @@ def solve_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise TrackingInputError("cost matrix holds a non-finite value; use a large finite cost instead")
     if C.size == 0:
         return np.zeros(0, int), np.zeros(0, int)
-    return linear_sum_assignment(C)
+    return _linear_sum_assignment(C)
 
 
 class Association(NamedTuple):
@@ -117,7 +127,7 @@ class GlobalNearestNeighbour:
         C = np.full((n, m + n), big)
         C[:, :m] = np.where(sub_ok, d2[np.ix_(tracks, meas)], big)
         C[np.arange(n), m + np.arange(n)] = 2.0 * gate  # track i unassigned
-        rows, cols = linear_sum_assignment(C)  # finite by construction (solve_assignment's checks not needed)
+        rows, cols = _linear_sum_assignment(C)  # finite by construction: solve_assignment's checks not needed
         made = cols < m
         rows, cols = rows[made], cols[made]
         made = sub_ok[rows, cols]
