@@ -117,6 +117,13 @@ def settings_class(name: str) -> type:
     return getattr(importlib.import_module(module), cls)
 
 
+# zenoh 1.x (DEFAULT_CONFIG.json5, scouting/delay): "the period dedicated to scouting remote peers before
+# attempting other operations", 500 ms by default, which zenoh.open waits out in router mode. The router
+# the launcher hosts has nothing to scout for (multicast scouting is off, its clients dial it) and does
+# nothing else with its session, so its open needs no delay: 0.50 s -> 0.003 s (2-core VM), at the
+# start of every `flsight up`, demo and process run. A deploy file's own `extra` entry wins.
+ROUTER_SCOUTING_DELAY = "scouting/delay"
+
 _LINE_MAX = 64 * 1024  # a child's longer line is cut into pieces of this many bytes, each prefixed
 # what a log line must not carry: C0/C1 controls ("\r", ESC, form feed, NEL...), line and paragraph
 # separators, and format characters (bidirectional overrides), all of which can start a new line or
@@ -251,7 +258,10 @@ class Launcher:
     def start_router(self) -> None:
         """Host the router (if configured to); clients may connect before any service starts."""
         if self.host_router and self._router is None:
-            self._router = open_session(self.router_settings)
+            settings = self.router_settings
+            if ROUTER_SCOUTING_DELAY not in settings.extra:
+                settings = settings.model_copy(update={"extra": {**settings.extra, ROUTER_SCOUTING_DELAY: 0}})
+            self._router = open_session(settings)
             self._emit("launcher", f"router up on {', '.join(self.router_settings.listen)}")
 
     def start_services(self) -> None:
