@@ -38,6 +38,7 @@ from schemas.health import Health
 from schemas.keys import SCHEMA_OF, Keys
 
 from .config import ServiceSettings
+from .deferred import import_deferred
 from .session import open_session
 from .stamps import StampGuard, StampRejected
 
@@ -460,6 +461,7 @@ class Service:
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self.request_stop)
             signal.signal(signal.SIGINT, self.request_stop)
+        import_deferred()  # what the service's modules left to its start (services.common.deferred)
         self.session = open_session(self.settings.zenoh)
         try:
             self.setup()

@@ -29,6 +29,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..common.deferred import import_at_start
+
+import_at_start("filterpy.kalman")  # used by VelocityFilter; imported at the service's start (deferred.py)
+
 __all__ = ["FixTrack", "VelocityFilter", "PositionCovarianceModel", "SeafloorTracker", "SourceErrorModel"]
 
 
@@ -79,9 +83,7 @@ class VelocityFilter:
     def __init__(self, q: float, initial_position_sigma_m: float, unknown_velocity_sigma_mps: float) -> None:
         self.q = float(q)
         self.unknown_velocity_var = float(unknown_velocity_sigma_mps) ** 2
-        # imported here, not with the module: filterpy pulls in scipy.stats (about 1 s of CPU), which a
-        # process that only reads navigation's settings (the launcher's check) need not pay
-        from filterpy.kalman import KalmanFilter
+        from filterpy.kalman import KalmanFilter  # loaded at the service's start (import_at_start above)
 
         kf = KalmanFilter(dim_x=6, dim_z=3)
         kf.x = np.zeros((6, 1))

@@ -5,9 +5,8 @@ Gate ``yᵀS⁻¹y ≤ γ`` (χ² with 2 degrees of freedom, :func:`chi2_gate_2d
 (:class:`GlobalNearestNeighbour`, not greedy), "not assigned" allowed at the gate's cost, solved by
 scipy's ``linear_sum_assignment`` (:func:`solve_assignment`).
 
-``scipy.optimize`` is imported at the first assignment, not with this module: importing it costs about
-0.4 s of CPU (2-core development VM), which every process that only reads the tracker's settings (the
-launcher's check of a deploy file before it starts anything) would otherwise pay.
+``scipy.optimize`` is imported at the service's start, not with this module (:mod:`services.common.deferred`):
+about 0.4 s of CPU (2-core development VM) that the launcher's check of the tracker's settings need not pay.
 """
 
 from __future__ import annotations
@@ -17,7 +16,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..common.deferred import import_at_start
 from .track_types import TrackingInputError
+
+import_at_start("scipy.optimize")
 
 __all__ = ["Association", "GlobalNearestNeighbour", "chi2_gate_2dof", "mahalanobis_d2", "solve_assignment"]
 
@@ -31,7 +33,7 @@ def chi2_gate_2dof(probability: float) -> float:
 
 
 def _linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """scipy's ``linear_sum_assignment``, imported on first use (see the module docstring)."""
+    """scipy's ``linear_sum_assignment`` (``scipy.optimize`` is loaded at the service's start)."""
     from scipy.optimize import linear_sum_assignment
 
     return linear_sum_assignment(cost)
