@@ -51,6 +51,7 @@ __all__ = [
     "world_to_sonar_polar",
     "sonar_polar_to_world",
     "effective_region",
+    "floor_down",
     "effective_region_centre_beam",
     "EffectiveRegionTable",
     "range_of_row",
@@ -280,8 +281,27 @@ def sonar_polar_to_world(r, azimuth, elevation, sonar_position, R_world_sonar) -
     return xyz @ np.asarray(R_world_sonar, float).T + np.asarray(sonar_position, float)
 
 
-def effective_region(altitude_m, R_world_sonar, azimuths, vertical_width_rad):
-    """Per-beam effective region on a flat, level seafloor ``altitude_m`` below the sonar.
+def floor_down(R_world_sonar, floor_gradient=None) -> np.ndarray:
+    """The seafloor plane's "down" seen in the sonar frame, ``q`` (3,): a sonar-frame ray ``u`` closes on
+    the plane by ``q·u`` metres of height per metre of range.
+
+    Level floor (``floor_gradient`` None): world down, ``R_world_sonar[2, :]``. A plane whose depth grows
+    by ``g = (g_n, g_e)`` per metre north and east (``z = z_0 + g_n n + g_e e``, NED): a point ``s + r·R u``
+    is on it when ``s_z + r (R u)_z = z(s) + r g·(R u)_{n,e}``, so ``r = h / q·u`` with ``h = z(s) - s_z``
+    (the plane's depth under the sonar minus the sonar's, measured vertically) and
+    ``q = R[2] - g_n R[0] - g_e R[1]``, the plane's (unnormalised) normal ``(-g_n, -g_e, 1)`` in the sonar
+    frame. A height above that plane is then ``h - r·q·u`` for the point at range ``r`` on ``u``."""
+    R = np.asarray(R_world_sonar, float)
+    if floor_gradient is None:
+        return R[2]
+    gn, ge = (float(x) for x in floor_gradient)
+    return R[2] - gn * R[0] - ge * R[1]
+
+
+def effective_region(altitude_m, R_world_sonar, azimuths, vertical_width_rad, floor_gradient=None):
+    """Per-beam effective region on a flat, level seafloor ``altitude_m`` below the sonar, or on a sloped
+    plane of ``floor_gradient`` (see :func:`floor_down`; ``altitude_m`` is then the plane's depth under
+    the sonar minus the sonar's).
 
     For each beam azimuth the rays of the beam span elevations ``[-s/2, +s/2]``; the world-down
     component of ray ``u(a, e)`` is ``d(e) = A cos e + B sin e`` with ``A, B`` from the full
@@ -294,11 +314,11 @@ def effective_region(altitude_m, R_world_sonar, azimuths, vertical_width_rad):
     steepest and shallowest rays, each of the shape of ``azimuths``.
     """
     az = np.asarray(azimuths, float)
-    R = np.asarray(R_world_sonar, float)
+    q = floor_down(R_world_sonar, floor_gradient)
     half = 0.5 * float(vertical_width_rad)
-    # down component of R·u(a,e): R[2,:]·[cos e cos a, cos e sin a, sin e]
-    A = R[2, 0] * np.cos(az) + R[2, 1] * np.sin(az)
-    B = np.broadcast_to(R[2, 2], az.shape)
+    # down component of R·u(a,e): R[2,:]·[cos e cos a, cos e sin a, sin e] (q·u on a sloped plane)
+    A = q[0] * np.cos(az) + q[1] * np.sin(az)
+    B = np.broadcast_to(q[2], az.shape)
     candidates = [np.full(az.shape, -half), np.full(az.shape, half)]
     e_star = np.arctan2(B, A)  # maximiser of A cos e + B sin e
     inside = (e_star > -half) & (e_star < half)
@@ -355,17 +375,21 @@ class EffectiveRegionTable:
         self._u_ends.setflags(write=False)
         self._signs = np.array([-self.half, self.half])
 
-    def __call__(self, altitude_m: float, R_world_sonar):
+    def __call__(self, altitude_m: float, R_world_sonar, floor_gradient=None):
         """``(r_emin, r_emax, e_steep, e_shallow)`` exactly as :func:`effective_region`."""
-        r, e_steep, e_shallow = self._solve(altitude_m, R_world_sonar, True)
+        r, e_steep, e_shallow = self._solve(altitude_m, floor_down(R_world_sonar, floor_gradient), True)
         return r[0], r[1], e_steep, e_shallow
 
-    def boundaries(self, altitude_m: float, R_world_sonar) -> tuple[np.ndarray, np.ndarray]:
+    def boundaries(
+        self, altitude_m: float, R_world_sonar, floor_gradient=None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """What a mapper needs per ping: ``(r, e_steep)``, ``r = [r_emin, r_emax]`` stacked ``(2, N)``."""
-        r, e_steep, _ = self._solve(altitude_m, R_world_sonar, False)
+        r, e_steep, _ = self._solve(altitude_m, floor_down(R_world_sonar, floor_gradient), False)
         return r, e_steep
 
-    def steepest_rays(self, altitude_m: float, R_world_sonar) -> tuple[np.ndarray, np.ndarray]:
+    def steepest_rays(
+        self, altitude_m: float, R_world_sonar, floor_gradient=None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Per ping, for a mapper that puts points on the steepest ray: ``(r, u_steep)``.
 
         ``r = [r_emin, r_emax]`` ``(2, N)`` equal to :meth:`boundaries`'s (m, ``inf`` where the ray never
@@ -377,15 +401,15 @@ class EffectiveRegionTable:
         ``90° - s/2``) and ``d(+s/2) - d(-s/2) = 2 q_z sin(s/2)`` is far from 0, so the same end of the
         beam is the steepest on every beam (``+s/2`` when ``q_z > 0``): ``r`` is one division and
         ``u_steep`` a row of the fan's own table ``u(a, ∓s/2)``. Elsewhere this is :meth:`boundaries`
-        followed by :func:`ray_direction`.
+        followed by :func:`ray_direction`. ``floor_gradient``: a sloped plane (:func:`floor_down`).
         """
-        q = np.asarray(R_world_sonar, float)[2]
+        q = floor_down(R_world_sonar, floor_gradient)
         qx, qy, qz = q.tolist()
         if (
             math.hypot(qx, qy) * self._tan_half * (1.0 + 1e-9) > abs(qz)  # margin for rounding in A_j
             or abs(qz) * math.sin(self.half) < 1e-9  # the two ends nearly tie: compare them per beam
         ):
-            r, e_steep = self.boundaries(altitude_m, R_world_sonar)
+            r, e_steep, _ = self._solve(altitude_m, q, False)
             return r, ray_direction(self.azimuths, e_steep)
         ends = (self._ends @ q).reshape(2, self.azimuths.size)  # d(-s/2), d(+s/2)
         if qz > 0.0:  # d(+s/2) > d(-s/2) on every beam: [d_max, d_min] = [d(+s/2), d(-s/2)]
@@ -399,8 +423,8 @@ class EffectiveRegionTable:
         np.divide(h, ext, out=r, where=ext > 0)
         return r, u_steep
 
-    def _solve(self, altitude_m, R_world_sonar, want_shallow: bool):
-        q = np.asarray(R_world_sonar, float)[2]
+    def _solve(self, altitude_m, q, want_shallow: bool):
+        """``q``: the floor's down in the sonar frame (:func:`floor_down`)."""
         n = self.azimuths.size
         ends = (self._ends @ q).reshape(2, n)  # d(-s/2), d(+s/2)
         hi_steeper = ends[1] > ends[0]

@@ -106,7 +106,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas.errors import FlsightError
 from services.common.amplitude import to_linear_amplitude
 from services.common.beampattern import ElevationPattern
-from services.common.geometry import EffectiveRegionTable, SonarMount, ray_direction
+from services.common.geometry import EffectiveRegionTable, SonarMount, floor_down, ray_direction
 
 __all__ = [
     "MapperInputError",
@@ -426,6 +426,24 @@ def _check_pose(position_ned, R_world_body, altitude_m) -> tuple[np.ndarray, np.
     return p, R, h
 
 
+_MAX_GRADIENT = 1.0  # 45°: no forward-looking sonar maps a steeper floor as a plane
+
+
+def _check_gradient(floor_gradient) -> tuple[float, float]:
+    try:
+        g = np.asarray(floor_gradient, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise MapperInputError(
+            "nav_invalid", f"floor_gradient must be (g_n, g_e), got {floor_gradient!r}"
+        ) from None
+    if g.shape != (2,) or not np.isfinite(g).all() or float(np.abs(g).max()) > _MAX_GRADIENT:
+        raise MapperInputError(
+            "nav_invalid",
+            f"floor_gradient must be two finite slopes within ±{_MAX_GRADIENT:g}, got {g.tolist()}",
+        )
+    return float(g[0]), float(g[1])
+
+
 def _check_image(image) -> np.ndarray:
     if not isinstance(image, np.ndarray):
         image = np.asarray(image)
@@ -471,6 +489,7 @@ def extract_scanline(
     config: MapperConfig | None = None,
     near_field_rows: int = 0,
     elevation_pattern: ElevationPattern | None = None,
+    floor_gradient=None,
 ) -> ScanLineResult:
     """The 3-D scan line of one frame (see the module docstring for the method, step by step).
 
@@ -482,7 +501,10 @@ def extract_scanline(
     above the seafloor (m). ``near_field_rows``: the profile's corrupt near-field rows (overridden by
     ``config.near_field_rows``). ``elevation_pattern`` the sonar's vertical beam pattern beyond ``±s/2``
     (``services.common.beampattern``; None or ``hard``: paper 001's hard edge): each echo's point is then
-    put at the elevation out to which the pattern lets it be seen (step 7b). Raises
+    put at the elevation out to which the pattern lets it be seen (step 7b). ``floor_gradient``
+    ``(g_n, g_e)``: the seafloor is the plane through the point ``altitude_m`` below the body origin with
+    that slope (navigation's tracked plane, ``NavState.seafloor_gradient``), not a level one: rays meet it
+    at ``h_s / q·u`` and heights are above it (``geometry.floor_down``); None: level. Raises
     :class:`MapperInputError` for frames it cannot use.
     """
     cfg = _DEFAULT_CONFIG if config is None else config
@@ -500,13 +522,18 @@ def extract_scanline(
     R_bs, lever = mount.rotation, mount.lever_arm
     R_ws = R_wb @ R_bs
     h_s = h - float(R_wb[2] @ lever)  # level seafloor h below the body origin
+    grad = None
+    if floor_gradient is not None:
+        grad = _check_gradient(floor_gradient)
+        # the plane's depth under the sonar, not under the body origin: + g·(R_wb l)_{n,e}
+        h_s += grad[0] * float(R_wb[0] @ lever) + grad[1] * float(R_wb[1] @ lever)
     if not h_s > 0.0:
         raise MapperInputError("nav_invalid", f"the sonar is {h_s:.3f} m above the seafloor (lever arm)")
 
     # 2. effective region per beam (paper eq. 5-6 generalised to every beam and any attitude):
     #    r_e = [r_emin, r_emax] (2, N), inf where that ray never meets the seafloor; u_steep (N, 3) the
     #    steepest ray of each beam (sonar frame), on which the points are put
-    r_e, u_steep = fan.region.steepest_rays(h_s, R_ws)
+    r_e, u_steep = fan.region.steepest_rays(h_s, R_ws, grad)
     r_emin = r_e[0]
     tails = elevation_pattern is not None and elevation_pattern.shape != "hard"
     if not tails and _kernel_enabled() and image.dtype.char in "fd":  # steps 3-8 compiled, per beam
@@ -673,21 +700,22 @@ def extract_scanline(
     if tails and echo.any():
         _beyond_the_edge(
             src, top, echo, rows, ranges, heights, s2_first, dark_level, line, fan, cfg, elevation_pattern,
-            float(vertical_width_rad), R_ws, h_s,
+            float(vertical_width_rad), floor_down(R_ws, grad), h_s,
         )  # fmt: skip
     echo &= heights >= cfg.min_height_m
     return line.finish(echo, out)
 
 
 def _beyond_the_edge(
-    src, top, echo, rows, ranges, heights, s2_first, dark_level, line, fan, cfg, pattern, s, R_ws, h_s
+    src, top, echo, rows, ranges, heights, s2_first, dark_level, line, fan, cfg, pattern, s, q, h_s
 ) -> None:
     """Step 7b, a real beam (``services.common.beampattern``). The front of each echo was found where its
     amplitude first reached the lit level ``L = dark_level``. A pattern that goes on beyond ``±s/2`` lets
     an echo of main-lobe power ``P`` reach ``L`` out to the elevation ``e`` where ``P·b(e) = L²``
     (``ElevationPattern.detection_elevation``), so the front lies on that ray of its beam, not on the
-    steepest ray at ``s/2``: its height is ``h_s - r·d(e)`` (``d`` the ray's world-down component; on
-    the steepest ray's side of the boresight) and its point moves onto that ray.
+    steepest ray at ``s/2``: its height is ``h_s - r·d(e)`` (``d = q·u`` the rate at which the ray closes
+    on the floor, ``q`` from ``geometry.floor_down``; on the steepest ray's side of the boresight) and its
+    point moves onto that ray.
 
     ``P`` is the echo's brightest ``plateau_rows`` rows (their mean power) among the ``front_search_rows``
     rows from the front row on, short of the seafloor (S2). Two ways it is not the main-lobe power, left
@@ -723,7 +751,7 @@ def _beyond_the_edge(
     e *= np.sign(line.u_steep[k, 2]) + (line.u_steep[k, 2] == 0)  # the steepest end's side (+z is down)
     u = line.u_steep.copy()
     u[k] = ray_direction(fan.azimuths[k], e)
-    heights[k] = h_s - ranges[k] * (u[k] @ R_ws[2])
+    heights[k] = h_s - ranges[k] * (u[k] @ q)
     line.u_steep = u
 
 

@@ -118,6 +118,14 @@ class MapperSettings(ServiceSettings):
         "altitude without σ (a median of DVL beams, a raw altimeter range) is mapped and counted "
         "(stats altitude_sigma_unknown).",
     )
+    seafloor: Literal["navigation_plane", "level"] = Field(
+        "navigation_plane",
+        description="The seafloor an echo's height is measured from: 'navigation_plane', the plane "
+        "navigation tracks under the vehicle (NavState.seafloor_gradient, from the DVL's beams or the "
+        "altimeter's readings along the track; level where the state has none), or 'level', paper "
+        "001's flat floor at the altitude under the vehicle. On a 4 % slope the level floor reads every "
+        "object 4 cm high per metre between the vehicle and the echo (issue 15).",
+    )
     sonar_ring: int = Field(64, ge=1, description="Capacity of the sonar-frame ring.")
     store_retry_s: float = Field(
         5.0, gt=0, description="A map file that cannot be opened (read-only, missing disk) is tried again "
@@ -161,6 +169,7 @@ class MapperService(Service):
         self.rejected_frames = 0
         self.unknown_patterns: set[str] = set()  # sonar models mapped as hard-edged beams
         self.altitude_sigma_unknown = 0  # pings mapped on an altitude without σ (nav_limits)
+        self.pings_on_plane = 0  # pings mapped above navigation's sloped plane (seafloor 'navigation_plane')
         self.unpublished: dict[int, ScanLine] = {}
         self.last_summary = 0.0
 
@@ -289,6 +298,7 @@ class MapperService(Service):
             return
         mount = SonarMount(tilt_rad=tilt, lever_arm_m=tuple(s.sonar_lever_arm_m))
         R = rotation_zyx(nav.roll_rad, nav.pitch_rad, nav.yaw_rad)
+        gradient = nav.seafloor_gradient if s.seafloor == "navigation_plane" else None
         try:
             image = linear_amplitude(frame.image, frame.scale, frame.db_range)
             line = extract_scanline(
@@ -304,6 +314,7 @@ class MapperService(Service):
                 s.extraction,
                 near_field_rows=frame.near_field_corrupt_rows,
                 elevation_pattern=self._pattern(frame.device),
+                floor_gradient=gradient,
             )
         except MapperInputError as exc:
             self._reject(exc.reason, f"ping {frame.header.seq}: {exc}")
@@ -339,6 +350,7 @@ class MapperService(Service):
             return
         self.frames += 1
         self.altitude_sigma_unknown += altitude_sigma_unknown(nav)
+        self.pings_on_plane += gradient is not None
         self.grid.add(line.points_ned, line.heights_m, outcome.line)
         self.unpublished[seq] = ScanLine.build(
             frame.header.stamp_ns,
@@ -456,6 +468,7 @@ class MapperService(Service):
             "nav_later_states": float(self.join.later_states),
             "sonars_without_pattern": float(len(self.unknown_patterns)),
             "altitude_sigma_unknown": float(self.altitude_sigma_unknown),
+            "pings_on_plane": float(self.pings_on_plane),
         }
         return h.model_copy(update={"stats": stats})
 

@@ -323,6 +323,50 @@ def test_effective_region_matches_brute_force_with_roll_and_pitch(seed):
         assert -width / 2 - 1e-15 <= e_steep[j] <= width / 2 + 1e-15
 
 
+def _levelling_rotation(gradient) -> tuple[np.ndarray, float]:
+    """The rotation taking the sloped plane's unit normal (-g_n, -g_e, 1)/|.| onto world down (0, 0, 1),
+    and |(-g_n, -g_e, 1)|: in that frame the plane is level, at h/|.| below a point h above it vertically."""
+    n = np.array([-gradient[0], -gradient[1], 1.0])
+    norm = float(np.linalg.norm(n))
+    n /= norm
+    axis = np.cross(n, [0.0, 0.0, 1.0])
+    angle = np.arcsin(np.linalg.norm(axis))
+    Q = g.so3_exp(axis / np.linalg.norm(axis) * angle) if angle > 0 else np.eye(3)
+    assert np.allclose(Q @ n, [0.0, 0.0, 1.0])
+    return Q, norm
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_effective_region_on_a_sloped_plane_is_the_level_one_of_the_levelled_frame(seed):
+    """Independent derivation: turn the world so that the plane is level (its normal down) and cast rays
+    at the level plane there (brute force), at the perpendicular distance h/|n|."""
+    rng = np.random.default_rng(100 + seed)
+    tilt, width = np.radians(rng.uniform(10, 50)), np.radians(rng.uniform(8, 20))
+    roll, pitch, yaw = np.radians(rng.uniform(-10, 10)), np.radians(rng.uniform(-8, 8)), rng.uniform(-3, 3)
+    grad = rng.uniform(-0.1, 0.1, size=2)
+    h = rng.uniform(1.0, 20.0)
+    _, R_ws = g.sonar_pose([0, 0, 0], g.rotation_zyx(roll, pitch, yaw), g.SonarMount(tilt_rad=tilt))
+    az = np.radians(np.sort(rng.uniform(-30, 30, size=7)))
+    r_emin, r_emax, _, _ = g.effective_region(h, R_ws, az, width, floor_gradient=grad)
+    Q, norm = _levelling_rotation(grad)
+    table = g.EffectiveRegionTable(az, width)
+    r_fast, u_steep = table.steepest_rays(h, R_ws, grad)
+    np.testing.assert_allclose(r_fast[0], r_emin, rtol=1e-12)
+    for j, a in enumerate(az):
+        bmin, bmax = brute_force_region(h / norm, Q @ R_ws, a, width)
+        assert r_emin[j] == pytest.approx(bmin, rel=1e-6)
+        if np.isfinite(bmax):
+            assert r_emax[j] == pytest.approx(bmax, rel=1e-5)
+        # the point at r_emin on the steepest ray is on the plane z = h + g·(n, e) (sonar at 0)
+        x = r_emin[j] * (R_ws @ u_steep[j])
+        assert x[2] == pytest.approx(h + grad[0] * x[0] + grad[1] * x[1], abs=1e-9)
+    # a vehicle heading north up a 5 % slope (depth falling northwards) meets the floor sooner
+    _, R_level = g.sonar_pose([0, 0, 0], np.eye(3), g.SonarMount(tilt_rad=tilt))
+    flat = g.effective_region(h, R_level, az, width)[0]
+    up = g.effective_region(h, R_level, az, width, floor_gradient=(-0.05, 0.0))[0]
+    assert np.all(up < flat)
+
+
 def test_effective_region_roll_makes_the_boundary_asymmetric():
     tilt, width, h = np.radians(30.0), np.radians(14.0), 5.0
     _, R_ws = g.sonar_pose([0, 0, 0], g.rotation_zyx(np.radians(10.0), 0, 0), g.SonarMount(tilt_rad=tilt))

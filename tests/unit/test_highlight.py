@@ -216,6 +216,78 @@ def test_heights_and_points_exact_per_beam_with_roll_pitch_yaw_and_lever_arm():
     assert line.sonar_altitude_m == pytest.approx(altitude - (R_wb @ mount.lever_arm)[2])
 
 
+def sloped_frame(
+    mount, position, R_wb, altitude, gradient, objects=None, seafloor_amp=20.0, object_amp=100.0
+):
+    """As :func:`synthetic_frame`, on the plane through ``altitude`` below the body origin with slope
+    ``gradient`` (depth per metre north, east), derived in the frame that levels the plane (its normal
+    turned onto world down, so_exp): there the plane is level and the sonar ``h_s/|n|`` above it, with
+    ``h_s`` the plane's depth under the sonar minus the sonar's. Heights are vertical, above the plane at
+    the point: ``H/|n|`` perpendicular. Returns ``(image, truth, h_s)``."""
+    p_s, R_ws = sonar_pose(position, R_wb, mount)
+    gn, ge = gradient
+    floor_under_sonar = position[2] + altitude + gn * (p_s[0] - position[0]) + ge * (p_s[1] - position[1])
+    h_s = floor_under_sonar - p_s[2]
+    n = np.array([-gn, -ge, 1.0])
+    norm = np.linalg.norm(n)
+    axis = np.cross(n / norm, [0.0, 0.0, 1.0])
+    Q = so3_exp(axis / np.linalg.norm(axis) * np.arcsin(np.linalg.norm(axis)))
+    r_emin, r_emax, _, _ = effective_region(h_s / norm, Q @ R_ws, AZ, S)  # level, in the levelled frame
+    power = np.zeros((M, N))
+    truth = {}
+    for j in range(N):
+        power[:, j] = cell_power(r_emin[j], min(r_emax[j], 1e3), seafloor_amp**2)
+        if objects and j in objects:
+            height = objects[j]
+            r_f = r_emin[j] * (1.0 - height / h_s)  # (h_s - H)/|n| of (h_s)/|n|, on the steepest ray
+            power[:, j] += cell_power(r_f, r_f + 0.2, object_amp**2)
+            truth[j] = (r_f, height)
+    return np.sqrt(power).astype(np.float32), truth, h_s
+
+
+@pytest.mark.parametrize("gradient", [(-0.05, 0.0), (0.04, -0.02), (-0.03, 0.05)])
+def test_heights_above_a_sloped_plane_are_exact_and_its_bare_floor_maps_nothing(gradient):
+    """Issue 15 item 2: on a 5 % upslope a level floor read 'heights' up to 0.12 m on 72 of 96 beams of
+    bare floor. Above navigation's plane (floor_gradient) the bare floor gives nothing and each echo's
+    height is the one the levelled frame gives, its point on the plane's depth minus that height."""
+    mount = SonarMount(tilt_rad=TILT, lever_arm_m=(0.5, 0.1, 0.3))
+    position = np.array([12.0, -3.0, 20.0])
+    R_wb = rotation_zyx(np.deg2rad(3.0), np.deg2rad(-2.0), np.deg2rad(30.0))
+    altitude = 3.2
+    bare, _, _ = sloped_frame(mount, position, R_wb, altitude, gradient)
+    assert len(run(bare, mount, position, R_wb, altitude, fn=_sloped(gradient))) == 0
+    level = run(bare, mount, position, R_wb, altitude)  # the old mapper on the same frame
+    if gradient[0] < 0:  # uphill ahead: the floor comes in before the level plane's boundary, as "objects"
+        assert len(level) > 0 and level.heights_m.max() > 0.02
+    beams = np.arange(2, 95, 4)
+    objects = heights_by_fraction(beams)
+    image, truth, h_s = sloped_frame(mount, position, R_wb, altitude, gradient, objects=objects)
+    line = run(image, mount, position, R_wb, altitude, fn=_sloped(gradient))
+    assert list(line.beams) == sorted(truth)
+    true_h = np.array([truth[j][1] for j in line.beams])
+    assert np.abs(line.heights_m - true_h).max() < 0.1 * QUANTUM
+    assert line.sonar_altitude_m == pytest.approx(h_s, abs=1e-12)
+    # the points: the plane's depth at each point minus its height
+    plane = position[2] + altitude + gradient[0] * (line.points_ned[:, 0] - position[0])
+    plane += gradient[1] * (line.points_ned[:, 1] - position[1])
+    np.testing.assert_allclose(line.points_ned[:, 2], plane - line.heights_m, atol=1e-9)
+
+
+def _sloped(gradient):
+    def fn(*args, **kwargs):
+        return extract_scanline(*args, **kwargs, floor_gradient=gradient)
+
+    return fn
+
+
+def test_a_bad_floor_gradient_is_a_typed_error():
+    image, _ = synthetic_frame(**LEVEL)
+    for bad in ((np.nan, 0.0), (2.0, 0.0), (0.1,), "up"):
+        with pytest.raises(MapperInputError) as err:
+            _sloped(bad)(image, AZ, R_MIN, R_MAX, S, *LEVEL.values())
+        assert err.value.reason == "nav_invalid" and "floor_gradient" in str(err.value)
+
+
 def test_flat_seafloor_gives_no_points_and_the_threshold_is_the_s2_percentile():
     image, _ = synthetic_frame(**LEVEL, seafloor_amp=20.0)
     line = run(image, **LEVEL)
