@@ -32,6 +32,13 @@ services:
     enabled: true
     settings:
       sonar_lever_arm_m: [0.0, 0.0, 0.0]   # sonar in the body frame (FRD, m); tilt comes with each frame
+      tracker:
+        corridor:   # alerts on: the box a 2 m x 0.3 m survey AUV sweeps, with 1 m of clearance all round
+          width_m: 2.3                  # 0.3 m beam + 2 x 1 m
+          depth_band_m: [-1.15, 1.15]   # 0.3 m high + 2 x 1 m, about the body origin (positive down)
+          reach_m: 2.0                  # 1 m of hull ahead of the body origin + 1 m
+          horizon_s: 20.0               # a 40 m sonar's reach at 2 m/s; an alert names its track, and
+                                        # says when and how close the track passes (closest approach)
   seafloor_mapper:
     enabled: true
     settings:

@@ -103,3 +103,10 @@ class Alert(Message):
     severity: Literal["caution", "warning"] = Field(
         description="Caution beyond half the horizon, else warning."
     )
+    # last and optional: an Alert written before them decodes with None
+    time_to_closest_approach_s: float | None = Field(
+        None, ge=0, description="Predicted time until the track is closest to the vehicle (s)."
+    )
+    closest_approach_m: float | None = Field(
+        None, ge=0, description="Its predicted distance from the body origin then (m)."
+    )

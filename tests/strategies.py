@@ -233,6 +233,8 @@ def alert(draw):
         time_to_corridor_s=draw(positive),
         position_ned_m=draw(vec(3)),
         severity=draw(st.sampled_from(["caution", "warning"])),
+        time_to_closest_approach_s=draw(st.none() | positive),
+        closest_approach_m=draw(st.none() | positive),
     )
 
 

@@ -398,6 +398,8 @@ class TrackerService(Service):
                     time_to_corridor_s=float(a.time_to_corridor_s),
                     position_ned_m=np.asarray(pos, float),
                     severity=a.severity,
+                    time_to_closest_approach_s=_finite_or_none(a.time_to_closest_approach_s),
+                    closest_approach_m=_finite_or_none(a.closest_approach_m),
                 )
             )
             self.out_seq["alert"] += 1
@@ -406,6 +408,7 @@ class TrackerService(Service):
         h = super().health()
         stats: dict[str, float] = {
             "tracks_confirmed": float(len(self.confirmed_ids)),
+            "alerts": float(self.out_seq["alert"] - self.seq_base),
             "nav_later_states": float(self.join.later_states),
             "pings_nav_coasting": float(self.nav_pings["coasting"]),
             "pings_nav_position_invalid": float(self.nav_pings["position_invalid"]),
@@ -427,3 +430,7 @@ class TrackerService(Service):
 
 def main(settings: TrackerSettings) -> int:
     return TrackerService(settings).run()
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None

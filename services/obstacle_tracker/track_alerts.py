@@ -31,7 +31,10 @@ class CorridorAlerter:
     velocity ``v̂``: along ``m·v̂ ∈ [0, reach]``, across ``|m·ê_lat| ≤ width/2``, and the segment's
     vertical span ``[top·ê_down, foot·ê_down]`` meets ``depth_band`` (``ê_down`` the world down axis made
     orthogonal to ``v̂``, ``ê_lat = ê_down × v̂``). The first ``τ ≤ horizon`` inside is the time to the
-    corridor. No alerts without navigation or while the vehicle is (nearly) still.
+    corridor. The time and distance of closest approach (``time_to_closest_approach_s``,
+    ``closest_approach_m``) are those of the first minimum of ``|m|``, the target's distance from the body
+    origin, along the same prediction (0 and today's distance for a target already receding). No alerts
+    without navigation or while the vehicle is (nearly) still.
     """
 
     def __init__(self, mount: SonarMount, config: CorridorConfig | None = None, target_height_m: float = 0.0):
@@ -70,6 +73,9 @@ class CorridorAlerter:
         top = -sigma[:, None] * down  # offsets, which turn with the body (o <- exp(-Δ[ω]ₓ) o)
         first = np.full(len(confirmed), np.nan)
         where = np.full((len(confirmed), 3), np.nan)
+        cpa_t = np.zeros(len(confirmed))
+        cpa_d = np.linalg.norm(m, axis=1)
+        approaching = flow.valid.copy()  # not past the first minimum of the distance yet
         lo, hi = cfg.depth_band_m
         for k in range(n_steps + 1):
             along, lat = m @ e_along, m @ e_lat
@@ -78,7 +84,12 @@ class CorridorAlerter:
             inside &= (np.minimum(v_top, v_foot) <= hi) & (np.maximum(v_top, v_foot) >= lo) & np.isnan(first)
             first[inside] = k * dt
             where[inside] = m[inside]
-            if not np.any(np.isnan(first) & flow.valid):
+            if k:
+                dist = np.linalg.norm(m, axis=1)
+                closer = approaching & (dist < cpa_d)
+                cpa_d[closer], cpa_t[closer] = dist[closer], k * dt
+                approaching &= closer
+            if not np.any((np.isnan(first) | approaching) & flow.valid):
                 break
             m = (m - half) @ Phi.T - half
             foot, top = foot @ Phi.T, top @ Phi.T
@@ -91,5 +102,8 @@ class CorridorAlerter:
             if scan.position_ned is not None:
                 ned = np.asarray(scan.position_ned, float) + R_wb @ flow.position_body[i]
             severity = "warning" if first[i] <= 0.5 * cfg.horizon_s else "caution"
-            out.append(Alert(scan.stamp_ns, t.track_id, float(first[i]), where[i].copy(), ned, severity))
+            out.append(
+                Alert(scan.stamp_ns, t.track_id, float(first[i]), where[i].copy(), ned, severity,
+                      float(cpa_t[i]), float(cpa_d[i]))
+            )  # fmt: skip
         return tuple(out)

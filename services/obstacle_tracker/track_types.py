@@ -193,7 +193,9 @@ class Alert:
     ``time_to_corridor_s`` (s, 0 if inside now). ``position_body_m``: the target's predicted position
     when it enters, in the body frame (FRD, m) of that future time. ``position_ned_m``: the target's
     (still) world position (NED, m), ``None`` when the scan carries no ``position_ned``.
-    ``severity``: ``warning`` within half the horizon, ``caution`` beyond.
+    ``severity``: ``warning`` within half the horizon, ``caution`` beyond. ``time_to_closest_approach_s``
+    (s) and ``closest_approach_m`` (m, from the body origin): the first minimum of the target's distance
+    along the same prediction (NaN where not computed).
     """
 
     stamp_ns: int
@@ -202,6 +204,8 @@ class Alert:
     position_body_m: np.ndarray
     position_ned_m: np.ndarray | None
     severity: Literal["caution", "warning"]
+    time_to_closest_approach_s: float = math.nan
+    closest_approach_m: float = math.nan
 
 
 class TrackerStep(NamedTuple):

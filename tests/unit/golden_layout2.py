@@ -228,6 +228,8 @@ def golden_messages() -> dict[type[S.Message], S.Message]:
         time_to_corridor_s=12.5,
         position_ned_m=np.array([112.25, -17.5, 32.75]),
         severity="warning",
+        time_to_closest_approach_s=14.75,
+        closest_approach_m=3.125,
     )
     build(
         S.ScanLine,

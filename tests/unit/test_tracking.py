@@ -444,6 +444,11 @@ def test_alert_for_a_confirmed_track_entering_the_corridor():
     assert alert.severity == ("caution" if alert.time_to_corridor_s > 0.5 * cfg.horizon_s else "warning")
     assert alert.position_ned_m == pytest.approx(world[0], abs=0.05)
     assert alert.position_body_m[0] == pytest.approx(cfg.reach_m, abs=0.06)
+    # closest approach: straight and level at 1 m/s, the target passes under the body origin when it is
+    # abeam, `along` seconds from now, at its depth below the body (the seafloor 3 m down), dead ahead
+    assert alert.time_to_closest_approach_s == pytest.approx(along, abs=0.06)
+    below = world[0][2] - pos[2]
+    assert alert.closest_approach_m == pytest.approx(below, abs=0.05)
     # a shallower band (the target 3 m down is under the vehicle's path, not in it): no alert
     high = Tracker(
         NavAidedPredictor(MOUNT),
