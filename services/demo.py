@@ -134,6 +134,8 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         summary["tracker"] = tracker_results(rec.health["obstacle_tracker"].stats)
         summary["tracker"]["fan_png"] = rec.fan.write(out / "fan.png", keys.vehicle_id)
         summary["tracker"]["fan_ping"] = rec.fan.best_seq
+        argv = launcher.children["obstacle_tracker"].argv
+        summary["tracker"].update(tracker_truth_results(scenario_arg, seed, realism, rec, argv))
     if "detection_trigger" in launcher.children:
         trig = trigger_results(scenario, seed, rec, out, realism=realism)
         per_object = trig.pop("object_triggers")
@@ -300,6 +302,59 @@ def tracker_results(stats: dict[str, float]) -> dict[str, Any]:
     }
 
 
+def tracker_truth_results(
+    scenario_arg: str, seed: int, realism: str | None, rec: BusWatch, tracker_argv: list[str]
+) -> dict[str, Any]:
+    """The tracker against the simulator's per-ping echo truth (issue 16 item 1; definitions in
+    :mod:`services.tracker_truth`): the tracker's pipeline replayed on the frames the bridge simulated
+    (re-rendered, the same bytes) and the navigation states this run published, with the settings the
+    tracker process parsed from ``tracker_argv`` (its command line); ``replay`` says whether the replay
+    reproduced the live tracker's own figures (its health stats)."""
+    from .common.entry import parse_settings
+    from .obstacle_tracker.service import TrackerSettings
+    from .sensor_bridge.sources import SimSource
+    from .tracker_truth import ImageGeometry, Replay, TruthScorer, replay_tracker, tracks_at_ping
+
+    settings = parse_settings("obstacle_tracker", TrackerSettings, tracker_argv[3:])
+    src = SimSource(scenario_arg, seed=seed, realism=realism)
+    sim = src.sim
+    frames: dict[int, Any] = {}
+
+    def pings():
+        for topic, m in src.messages():
+            if topic == "sonar/frame" and m.header.seq in rec.nav:  # a frame the live tracker paired
+                frames[m.header.seq] = m
+                yield m, rec.nav[m.header.seq]
+
+    cfg = settings.tracker
+    models = (cfg.model, "constant_velocity" if cfg.model == "nav_aided" else "nav_aided")
+    replay, scorer = Replay(), None
+    for seq, steps in replay_tracker(settings, pings(), replay):
+        f = frames.pop(seq)
+        if scorer is None:
+            az = tuple(map(float, f.azimuths_rad))
+            geometry = ImageGeometry(f.range_min_m, f.range_max_m, f.n_ranges, az, f.rx_beamwidth_rad)
+            scorer = TruthScorer(models, cfg.model, geometry)
+        yaw_rate = float(sim.true_state(np.array([sim.time_s(f.header.stamp_ns)])).euler_rates[0, 2])
+        scorer.add(seq, sim.truth(seq), yaw_rate, {m: tracks_at_ping(st) for m, st in steps.items()})
+        frames.clear()
+    h = rec.health.get("obstacle_tracker")
+    live = h.stats if h else {}
+    replayed = {
+        "tracks_confirmed": len(replay.confirmed_ids.get(cfg.model, ())),
+        **{f"prediction_updates.{m}": replay.prediction_updates.get(m, 0) for m in models},
+    }
+    live_figures = {k: int(live.get(k, -1)) for k in replayed}
+    result = scorer.result() if scorer is not None else {"objects": [], "false_tracks": None}
+    result["replay"] = {
+        "matches_live": replayed == live_figures,
+        "replayed": replayed,
+        "live": live_figures,
+        "refused_pings": replay.refused_pings,
+    }
+    return result
+
+
 def trigger_results(
     scenario: Any, seed: int, rec: BusWatch, out: Path, realism: str | None = None
 ) -> dict[str, Any]:
@@ -405,6 +460,68 @@ def _realism_lines(s: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _tracker_truth_lines(t: dict[str, Any]) -> list[str]:
+    """The tracker against the true echoes (``tracker_truth_results``): a table per object (the low
+    clutter summed in one line), false tracks, prediction against the true echo centroid."""
+    if "prediction_rmse_truth_m" not in t:
+        return []
+
+    def m(x: float | None) -> str:
+        return "n/a" if x is None else f"{x:.3f}"
+
+    lines = [
+        "",
+        "### Against the true echoes (simulator truth; services/tracker_truth.py)",
+        "",
+        "| object | in view (pings) | tracked (pings) | track ids | prediction RMS nav-aided (m) | "
+        "constant velocity (m) | echo extent (m) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    clutter = [o for o in t["objects"] if o.get("clutter")]
+    for o in t["objects"]:
+        if o.get("clutter"):
+            continue
+        share = "" if o["tracked_share"] is None else f" ({100 * o['tracked_share']:.0f} %)"
+        rm = o["prediction_rmse_m"]
+        lines.append(
+            f"| {o['id']} | {o['in_view_pings']} | {o['tracked_pings']}{share} | {len(o['track_ids'])} | "
+            f"{m(rm['nav_aided'])} | {m(rm['constant_velocity'])} | {m(o.get('echo_extent_m'))} |"
+        )
+    if clutter:
+        seen = [o for o in clutter if o["in_view_pings"]]
+        tracked, viewed = sum(o["tracked_pings"] for o in seen), sum(o["in_view_pings"] for o in seen)
+        lines += [
+            "",
+            f"Low clutter: {len(seen)} objects in view on {viewed} object-pings, tracked on {tracked}; "
+            f"{sum(1 for o in seen if o['track_ids'])} of them by some track "
+            "(per object in summary.json).",
+        ]
+    rm, ratio, pairs = t["prediction_rmse_truth_m"], t["prediction_ratio_truth"], t["prediction_pairs_truth"]
+    rp = t.get("replay", {})
+    false, conf = t["false_tracks_by_model"], t["confirmed_tracks_by_model"]
+    lines += [
+        "",
+        f"- false tracks (confirmed, on an object on under half their confirmed pings): nav-aided "
+        f"{false.get('nav_aided')} of {conf.get('nav_aided')}, constant velocity "
+        f"{false.get('constant_velocity')} of {conf.get('constant_velocity')}; the published tracks' "
+        f"{t['false_tracks_per_600_pings']} per 600 pings",
+        f"- one-ping-ahead prediction against the true echo centroid, whole pass: nav-aided "
+        f"{m(rm['nav_aided'])} m ({pairs['nav_aided']}), constant velocity {m(rm['constant_velocity'])} m "
+        f"({pairs['constant_velocity']}), ratio {m(ratio['nav_aided_over_constant_velocity'])}",
+        f"- in turns (|yaw rate| > 2°/s, {t['turning_pings']} of {t['truth_pings']} pings): nav-aided "
+        f"{m(rm['nav_aided_turning'])} m ({pairs['nav_aided_turning']}), constant velocity "
+        f"{m(rm['constant_velocity_turning'])} m ({pairs['constant_velocity_turning']}), ratio "
+        f"{m(ratio['nav_aided_over_constant_velocity_turning'])}",
+        "- scored on a replay of the tracker's pipeline on the same frames and navigation states, which "
+        + (
+            "reproduces the live tracker's figures"
+            if rp.get("matches_live")
+            else f"does NOT reproduce the live tracker's: {rp.get('replayed')} against {rp.get('live')}"
+        ),
+    ]
+    return lines
+
+
 def render_report(s: dict[str, Any]) -> str:
     nav = s["navigation"]
     lines = [
@@ -488,6 +605,7 @@ def render_report(s: dict[str, Any]) -> str:
             f"- theoretical against observed flow: median {fd['median']} px, 95th percentile {fd['p95']} px "
             f"({fd['n']} matches)",
         ]
+        lines += _tracker_truth_lines(t)
         if t.get("fan_png"):
             lines += [
                 "",

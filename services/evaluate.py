@@ -9,10 +9,11 @@ the end of the evaluation.
 
 ``DIR/results.csv`` has one row per run: every figure of the run's ``summary.json`` flattened (nested keys
 joined with ``.``), the per-object height and trigger figures aggregated (``heights.*``, ``triggers.*``,
-``clutter.*``) and the errors the seed injected (``injected_errors.*``). ``DIR/report.md`` has a table per
-scenario and realism: for each figure the mean over the completed runs, the worst value and the seed that
-gave it ("worst" by each figure: the largest error, the most false triggers, the fewest objects
-triggered; a tie goes to the lowest seed). Accuracy floors are met on the worst seed, not the best.
+``clutter.*``; the tracker's per-object truth figures as ``tracker.coverage.*``) and the errors the
+seed injected (``injected_errors.*``). ``DIR/report.md`` has a table per scenario and realism: for each
+figure the mean over the completed runs, the worst value and the seed that gave it ("worst" by each
+figure: the largest error, the most false triggers, the fewest objects triggered; a tie goes to the
+lowest seed). Accuracy floors are met on the worst seed, not the best.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ __all__ = [
     "resolve_scenarios",
     "flatten_summary",
     "object_figures",
+    "tracker_object_figures",
     "aggregate",
     "render_evaluation_report",
     "write_results_csv",
@@ -72,6 +74,37 @@ FIGURES: list[tuple[str, str, str]] = [
     ("triggers.position_error_mean_m", "trigger position error, mean (m)", "max"),
     ("tracker.prediction_rmse_m.nav_aided", "tracker prediction RMSE, nav-aided (m)", "max"),
     ("tracker.prediction_rmse_m.constant_velocity", "tracker prediction RMSE, constant velocity (m)", "max"),
+    ("tracker.prediction_rmse_truth_m.nav_aided", "tracker prediction vs true echo, nav-aided (m)", "max"),
+    (
+        "tracker.prediction_rmse_truth_m.constant_velocity",
+        "tracker prediction vs true echo, constant velocity (m)",
+        "max",
+    ),
+    (
+        "tracker.prediction_ratio_truth.nav_aided_over_constant_velocity",
+        "tracker prediction vs true echo, nav-aided / constant velocity",
+        "max",
+    ),
+    (
+        "tracker.prediction_rmse_truth_m.nav_aided_turning",
+        "tracker prediction vs true echo in turns, nav-aided (m)",
+        "max",
+    ),
+    (
+        "tracker.prediction_rmse_truth_m.constant_velocity_turning",
+        "tracker prediction vs true echo in turns, constant velocity (m)",
+        "max",
+    ),
+    (
+        "tracker.prediction_ratio_truth.nav_aided_over_constant_velocity_turning",
+        "tracker prediction vs true echo in turns, nav-aided / constant velocity",
+        "max",
+    ),
+    ("tracker.false_tracks", "tracker false tracks (confirmed, on no object)", "max"),
+    ("tracker.false_tracks_per_600_pings", "tracker false tracks per 600 pings", "max"),
+    ("tracker.coverage.worst_tracked_share", "tracker coverage, worst object's tracked share", "min"),
+    ("tracker.coverage.most_track_ids", "tracker coverage, most track ids on one object", "max"),
+    ("tracker.coverage.objects_failing", "tracker coverage, objects below the floor", "max"),
     ("tracker.flow_difference_px.median", "flow difference, median (px)", "max"),
     ("tracker.flow_difference_px.p95", "flow difference, 95th percentile (px)", "max"),
     ("navigation.final_position_error_m", "navigation final horizontal error (m)", "max"),
@@ -225,6 +258,49 @@ def object_figures(objects: Sequence[dict[str, Any]] | None) -> dict[str, Any]:
     return row
 
 
+COVERAGE_MIN_IN_VIEW_PINGS = 20
+"""Issue 16's coverage floor applies to an object in view for at least this many pings..."""
+COVERAGE_MIN_TRACKED_SHARE = 0.8
+"""...tracked on at least this share of them..."""
+COVERAGE_MAX_TRACK_IDS = 3
+"""...by at most this many track ids."""
+
+
+def tracker_object_figures(objects: Sequence[dict[str, Any]] | None) -> dict[str, Any]:
+    """The tracker's per-object truth figures (``tracker.objects``, services/tracker_truth.py)
+    aggregated over the real objects (not clutter) in view for ``COVERAGE_MIN_IN_VIEW_PINGS`` pings or
+    more: the worst tracked share and its object, the most track ids on one object, and how many miss
+    issue 16's floor (tracked share below ``COVERAGE_MIN_TRACKED_SHARE`` or more than
+    ``COVERAGE_MAX_TRACK_IDS`` ids)."""
+    if objects is None:
+        return {}
+    judged = [
+        o
+        for o in objects
+        if not o.get("clutter") and int(o.get("in_view_pings", 0)) >= COVERAGE_MIN_IN_VIEW_PINGS
+    ]
+    row: dict[str, Any] = {"tracker.coverage.objects": len(judged)}
+    if not judged:
+        return row
+    share = [(o["id"], int(o["tracked_pings"]) / int(o["in_view_pings"])) for o in judged]
+    wid, worst = min(share, key=lambda x: x[1])
+    failing = [
+        o["id"]
+        for o, (_, sh) in zip(judged, share, strict=True)
+        if sh < COVERAGE_MIN_TRACKED_SHARE or len(o.get("track_ids", [])) > COVERAGE_MAX_TRACK_IDS
+    ]
+    row.update(
+        {
+            "tracker.coverage.worst_tracked_share": _round(worst),
+            "tracker.coverage.worst_object": wid,
+            "tracker.coverage.most_track_ids": max(len(o.get("track_ids", [])) for o in judged),
+            "tracker.coverage.objects_failing": len(failing),
+            "tracker.coverage.failing_objects": ";".join(failing),
+        }
+    )
+    return row
+
+
 def _round(v: float) -> float:
     return round(float(v), 6)
 
@@ -262,6 +338,8 @@ def flatten_summary(summary: dict[str, Any]) -> dict[str, Any]:
             continue
         walk(key, value)
     row.update(object_figures(summary.get("objects")))
+    tracker = summary.get("tracker")
+    row.update(tracker_object_figures(tracker.get("objects") if isinstance(tracker, dict) else None))
     return row
 
 
