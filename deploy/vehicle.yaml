@@ -46,6 +46,7 @@ services:
       commit_every_lines: 1    # each scan line durable, then published, at once (an fsync a line: ms)
       new_dive: continue   # each `flsight up` is a dive; continue the map of the dives before, or: new
       sonar_lever_arm_m: [0.0, 0.0, 0.0]
+      cell_size_m: auto   # grid from the sonar's footprint: 0.05 m DIDSON in the basin, 0.68 m Reson 8101 at 10 m
       compiled_kernel: false   # true: numba kernel, 2.4x faster (pip install 'flsight[fast]'; compiles at start)
       max_coast_sigma_m: 0.25      # no points from a ping coasting this far: triggers within 0.5 m at 2σ (issue 18)
       max_altitude_sigma_m: 0.05   # nor on an altitude this unsure: heights within 0.1 m at 2σ (issue 15)

@@ -22,9 +22,21 @@ The statistic, per cell (all heights in metres above the local seafloor, as the 
       one scan line, not independent looks); the ``keep`` highest estimates are kept, with their ping;
     * ``top_height``: the highest kept estimate ``h`` of the cell that is **confirmed**: at least
       ``min_support`` distinct scan lines, among the cell and its neighbours within
-      ``support_radius_cells`` (a square), report an estimate ``>= h - tolerance_m``. ``support`` is that
+      ``support_radius_cells`` (a square), report an estimate ``>= h - tolerance_m`` (and, with
+      ``upper_tolerance_m``, ``<= h + upper_tolerance_m``: they *agree* on ``h``). ``support`` is that
       number of lines (capped by what ``keep`` holds). A cell with no confirmed estimate has
       ``top_height`` NaN and is drawn empty.
+
+    Why an upper tolerance (issue 15 item 3). Without it any higher line confirms a lower estimate: the
+    growth before the critical point confirms its frames as soon as two later ones reach them (a rising
+    underestimate). On a coarse grid (a Reson 8101's 0.68 m footprint cell gathers 5 pings x 3 beams in
+    its support window) the S1 artefacts of a sonar with beam tails are such sequences too: one floor
+    patch read 0.6, 1.3, 1.2, 2.0, 2.8, 2.7, 4.9 ... m by successive pings, each confirmed by the higher
+    ones (302 confirmed cells above 0.2 m on the realistic moored-mine pass, 158 false triggers). With
+    ``upper_tolerance_m`` the lines must agree on the height, as paper 001's plateau does (every frame
+    past the critical point reports the true top): that pass keeps 1 such cell, and the wave basin's
+    six baskets read the same heights to 0.1 mm (the plateau repeats within 3 cm there). During the
+    growth a cell is then unconfirmed (NaN) instead of low.
 
     Why neighbours: a ping's point on an object's top moves on with the vehicle, one along-track step per
     ping (5 cm in the basin, 0.5 m/s at 10 Hz), so a 5 cm cell gets about one scan line; the lines that
@@ -178,7 +190,9 @@ class HeightGrid:
     Parameters: ``cell_size_m`` (m, > 0); ``min_support`` (scan lines that must agree, >= 1; 1 gives the
     raw per-cell maximum); ``tolerance_m`` (m, >= 0: how far below an estimate a confirming line may be);
     ``support_radius_cells`` (>= 0; 0 = the cell alone, 1 = its 3 x 3 neighbourhood); ``keep`` (estimates
-    kept per cell, >= ``min_support``); ``keep_points`` (keep every point for :meth:`query_region`).
+    kept per cell, >= ``min_support``); ``keep_points`` (keep every point for :meth:`query_region`);
+    ``upper_tolerance_m`` (m, >= 0, or None: how far above an estimate a confirming line may be; None,
+    any height above, the statistic before issue 15).
     """
 
     def __init__(
@@ -190,6 +204,7 @@ class HeightGrid:
         support_radius_cells: int = 1,
         keep: int = 8,
         keep_points: bool = True,
+        upper_tolerance_m: float | None = None,
     ) -> None:
         if not (math.isfinite(cell_size_m) and cell_size_m > 0):
             raise MapInputError(f"cell_size_m must be a positive number of metres, got {cell_size_m!r}")
@@ -201,6 +216,11 @@ class HeightGrid:
             raise MapInputError(f"tolerance_m must be >= 0 m, got {tolerance_m!r}")
         if int(support_radius_cells) < 0:
             raise MapInputError(f"support_radius_cells must be >= 0, got {support_radius_cells!r}")
+        if upper_tolerance_m is not None and not (
+            math.isfinite(upper_tolerance_m) and upper_tolerance_m >= 0
+        ):
+            raise MapInputError(f"upper_tolerance_m must be >= 0 m or None, got {upper_tolerance_m!r}")
+        self.upper_tolerance_m = None if upper_tolerance_m is None else float(upper_tolerance_m)
         self.cell_size_m = float(cell_size_m)
         self.min_support = int(min_support)
         self.tolerance_m = float(tolerance_m)
@@ -392,8 +412,22 @@ class HeightGrid:
         first[:, 1:] = ss[:, 1:] != ss[:, :-1]
         votes = np.where(first & (ss >= 0), sh, -np.inf)  # (n, L)
         own = self._est_h[rows]  # (n, keep) descending, -inf = empty
-        # support of own estimate h: lines voting >= h - tolerance (module docstring)
-        support = (votes[:, None, :] >= (own - self.tolerance_m)[:, :, None]).sum(axis=2)
+        if self.upper_tolerance_m is None:
+            # support of own estimate h: lines voting >= h - tolerance (module docstring)
+            support = (votes[:, None, :] >= (own - self.tolerance_m)[:, :, None]).sum(axis=2)
+        else:
+            # lines with an estimate in [h - tolerance, h + upper], one vote per line: ss is sorted by
+            # line, so each line's estimates are one run; count the first agreeing entry of each run
+            agree = (
+                (sh[:, None, :] >= (own - self.tolerance_m)[:, :, None])
+                & (sh[:, None, :] <= (own + self.upper_tolerance_m)[:, :, None])
+                & (ss >= 0)[:, None, :]
+            )  # (n, keep, L)
+            idx = np.arange(ss.shape[1])
+            start = np.maximum.accumulate(np.where(first, idx, 0), axis=1)  # each entry's run start
+            cs = np.cumsum(agree, axis=2, dtype=np.int32)
+            before = np.take_along_axis(cs - agree, np.broadcast_to(start[:, None, :], agree.shape), axis=2)
+            support = (agree & (cs - before == 1)).sum(axis=2)
         support = np.where(np.isfinite(own), support, 0)
         confirmed = support >= self.min_support
         has = confirmed.any(axis=1)

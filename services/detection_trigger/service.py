@@ -79,7 +79,19 @@ class TriggerSettings(ServiceSettings):
         "triggered in earlier dives (the same site another day: none is raised again), 'new' only this "
         "dive's (earlier dives' triggers stay in the file; new trigger ids never reuse theirs).",
     )
-    cell_size_m: float = Field(0.1, gt=0, description="Cell size of the trigger's own height grid (m).")
+    cell_size_m: float = Field(
+        0.1,
+        gt=0,
+        description="Cell size of the trigger's own height grid (m): at least the map's, read from "
+        "map_db_path's file at the first scan line (the mapper derives it from the sonar's footprint, "
+        "issue 15 item 3: 0.68 m for a Reson 8101 at 10 m altitude); without map_db_path, this alone.",
+    )
+    grid_upper_tolerance_m: float | None = Field(
+        0.03,
+        ge=0,
+        description="Its grid's cells are confirmed by scan lines agreeing on the height: at most this "
+        "above (m), the mapper's setting of the same name (heightgrid, issue 15).",
+    )
     operator_identity: str | None = Field(
         "operator",
         min_length=1,
@@ -175,7 +187,10 @@ class TriggerService(Service):
     def __init__(self, settings: TriggerSettings) -> None:
         super().__init__(settings)
         self.settings: TriggerSettings = settings
-        self.grid = HeightGrid(settings.cell_size_m, keep_points=False)
+        self.grid = HeightGrid(
+            settings.cell_size_m, keep_points=False, upper_tolerance_m=settings.grid_upper_tolerance_m
+        )
+        self.grid_settled = False  # the grid's cell follows the map's (_settle_grid), once
         self.objects = ObjectTracker(settings.objects)
         self.machine = ScenarioMachine(settings.scenario)
         self.nav: NavState | None = None
@@ -236,6 +251,7 @@ class TriggerService(Service):
             return
         try:
             with MapStore(path, dive=self.settings.dive_id) as store:
+                self._settle_grid(store.map_cell_size())
                 _, stamps, _ = store.scanlines("this")
                 points, heights, pings, _ = store.points("this")
         except StoreError as exc:  # not readable: the grid starts empty, as without a map_db_path
@@ -248,6 +264,30 @@ class TriggerService(Service):
         self.line_stamp_ns = int(stamps.max())
         self._restored_unevaluated = True
         self.log.info("grid rebuilt from %s: %d scan lines of this dive", path, stamps.size)
+
+    def _map_cell_size(self) -> float | None:
+        """The map's grid cell (m) from the mapper's file (map_db_path), None when there is none. Read at
+        the first scan line: the mapper claims its cell in the file before it publishes any line."""
+        path = self.settings.map_db_path
+        if path is None or not Path(path).exists():
+            return None
+        try:
+            with MapStore(path, dive=self.settings.dive_id, must_exist=True) as store:
+                return store.map_cell_size()
+        except StoreError as exc:
+            self.note_error("map_unreadable", str(exc))
+            return None
+
+    def _settle_grid(self, map_cell_m: float | None) -> None:
+        """Put the (still empty) grid on ``max(cell_size_m, the map's cell)``: never finer than the grid
+        the mapper can confirm on (the sonar's footprint), so both see the same objects."""
+        self.grid_settled = True
+        c = max(self.settings.cell_size_m, map_cell_m or 0.0)
+        if c != self.grid.cell_size_m and not len(self.grid):
+            self.grid = HeightGrid(
+                c, keep_points=False, upper_tolerance_m=self.settings.grid_upper_tolerance_m
+            )
+            self.log.info("grid cell %.3f m (the map's %s m)", c, map_cell_m)
 
     # ------------------------------------------------------------------ inputs
 
@@ -263,6 +303,8 @@ class TriggerService(Service):
             text = f"scan line of ping {m.ping_seq}: its navigation exceeded {limit}"
             self.note_error(f"line_{refused}", text)
             return
+        if not self.grid_settled:
+            self._settle_grid(self._map_cell_size())
         if m.points_ned_m.shape[0]:
             try:
                 self.grid.add(m.points_ned_m, m.heights_m, m.ping_seq)

@@ -20,6 +20,7 @@ check the mapper makes with its navigation uncertainty. No transport is imported
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from schemas.errors import FlsightError
 from services.common.geometry import effective_region_centre_beam, row_of_range
@@ -37,6 +38,9 @@ __all__ = [
     "detection_possible",
     "plan",
     "format_plan_table",
+    "FootprintCell",
+    "footprint_cell_size",
+    "CELL_QUANTUM_M",
 ]
 
 
@@ -363,3 +367,129 @@ def format_plan_table(result: dict) -> str:
     lines = ["flsight plan (paper 001, centre beam, level vehicle)", "-" * (width + 24)]
     lines += [f"{k.ljust(width)}  {v}" for k, v in rows]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# The height grid's cell from the sonar's footprint (issue 15 item 3)
+# --------------------------------------------------------------------------------------------
+
+CELL_QUANTUM_M = 0.005
+"""A derived cell is rounded to the nearest 5 mm: the along-track term follows the measured speed, whose
+noise of a few per cent must not give two dives of one sonar cells that differ by a fraction of a mm."""
+
+
+@dataclass(frozen=True)
+class FootprintCell:
+    """The height grid's cell size derived from one ping's geometry (:func:`footprint_cell_size`).
+
+    ``cell_m``: the cell (m). Its terms (m): ``range_term_m`` (a range cell's horizontal extent on the
+    steepest ray, ``ε_r cos T``), ``across_term_m`` (beam spacing at ``r_emin``, ``r_emin Δa``),
+    ``along_term_m`` (``m d / (2R + 1)``, the smallest cell whose support window holds ``m`` scan lines
+    ``d`` apart), ``minimum_m`` (the configured floor). ``r_emin_m``: range of the steepest ray's
+    seafloor hit (m); ``ping_spacing_m``: ``d`` (m, NaN when unknown); ``limited_by``: the largest term's
+    name (``range``, ``across``, ``along`` or ``minimum``).
+    """
+
+    cell_m: float
+    range_term_m: float
+    across_term_m: float
+    along_term_m: float
+    minimum_m: float
+    r_emin_m: float
+    ping_spacing_m: float
+    limited_by: str
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def footprint_cell_size(
+    altitude_m: float,
+    grazing_rad: float,
+    azimuth_spacing_rad: float,
+    range_cell_m: float,
+    ping_spacing_m: float | None,
+    *,
+    min_support: int = 3,
+    support_radius_cells: int = 1,
+    minimum_m: float = 0.05,
+    quantum_m: float = CELL_QUANTUM_M,
+) -> FootprintCell:
+    """The smallest height-grid cell (m) in which ``min_support`` scan lines can confirm a top and that
+    leaves no gap between beams, from the sonar's footprint on the seafloor at one ping.
+
+    Inputs: ``altitude_m`` sonar altitude ``h`` (m); ``grazing_rad`` ``T = t + s/2`` (rad, vehicle pitch
+    included); ``azimuth_spacing_rad`` ``Δa`` between adjacent beams (rad; the points of one ping are one
+    per beam); ``range_cell_m`` ``ε_r`` (paper 001 eq. 3); ``ping_spacing_m`` ``d = v / f``, the
+    horizontal distance the vehicle covers between two pings (m; None when unknown: the along-track
+    term is then left out). ``min_support`` ``m`` and ``support_radius_cells`` ``R`` are the grid's
+    (:class:`~services.common.heightgrid.HeightGrid`).
+
+    Derivation. The mapper's points lie on the steepest ray, at most at ``r_emin = h / sin T``
+    (eq. 5; an object's front is nearer). Three lengths bound the cell ``c`` from below:
+
+    * **range cell**: an echo's range is known to ``ε_r``; on the steepest ray that is ``ε_r cos T``
+      horizontally: a finer cell is resolution the sonar does not have;
+    * **across-track**: adjacent beams' points are ``r Δa`` apart, at most ``r_emin Δa``: a cell at least
+      that wide gets a point of every ping that crosses it (the map covers the swath, no empty stripes
+      between beams);
+    * **along-track**: one ping's point on a top moves on with the vehicle by ``d`` per ping (heightgrid
+      module docstring), so the support window of ``(2R + 1) c`` holds ``floor((2R + 1) c / d)`` lines
+      of one beam wherever it lies: ``m`` of them need ``c >= m d / (2R + 1)``.
+
+    ``c`` is the largest of these and ``minimum_m``, rounded to the nearest ``quantum_m``, never below
+    ``minimum_m``.
+
+    Numbers. DIDSON in the wave basin (paper 001 V-A: h = 3.18 m, t = 45°, s = 14°, 96 beams over 29°,
+    1.676-6.676 m in 512 rows, 0.5 m/s at 10 Hz): ``T`` = 52°, ``r_emin`` = 4.04 m, range term
+    0.0098 · 0.616 = 0.006 m, across 4.04 · 0.00533 = 0.022 m, along 3 · 0.05 / 3 = 0.05 m: **0.05 m**,
+    the grid paper 001's basin was mapped on. Reson 8101 on the moored-mine pass (paper 000: sonar
+    9.7 m up, t = 15°, s = 15°, 40 beams over 60°, 5 cm range cells, 2 m/s at 5 Hz): ``T`` = 22.5°,
+    ``r_emin`` = 25.3 m, range term 0.046 m, across 25.3 · 0.0269 = 0.68 m, along 3 · 0.4 / 3 = 0.4 m:
+    **0.68 m** (0.96 m at 13.7 m on the shipwreck pass, 1.07 m at 40 m range): on a 5 cm grid each
+    beam's track is a line of cells 0.4 m apart that no three scan lines ever share.
+    """
+    for name, v in (
+        ("altitude_m", altitude_m),
+        ("azimuth_spacing_rad", azimuth_spacing_rad),
+        ("range_cell_m", range_cell_m),
+        ("minimum_m", minimum_m),
+    ):
+        if not (math.isfinite(v) and v > 0):
+            raise PlanningError(f"footprint_cell_size: {name} must be a positive number, got {v!r}")
+    if not (math.isfinite(grazing_rad) and 0 < grazing_rad <= math.pi / 2):
+        raise PlanningError(
+            f"footprint_cell_size: the steepest ray must point below the horizon (0 < T <= 90 deg), got "
+            f"{math.degrees(grazing_rad):.3f} deg"
+        )
+    if ping_spacing_m is not None and not (math.isfinite(ping_spacing_m) and ping_spacing_m >= 0):
+        raise PlanningError(
+            f"footprint_cell_size: ping_spacing_m must be >= 0 m or None, got {ping_spacing_m!r}"
+        )
+    if int(min_support) < 1 or int(support_radius_cells) < 0:
+        raise PlanningError("footprint_cell_size: min_support must be >= 1 and support_radius_cells >= 0")
+    r_emin = altitude_m / math.sin(grazing_rad)  # eq. 5
+    terms = {
+        "range": range_cell_m * math.cos(grazing_rad),
+        "across": r_emin * azimuth_spacing_rad,
+        "along": 0.0
+        if ping_spacing_m is None
+        else int(min_support) * ping_spacing_m / (2 * int(support_radius_cells) + 1),
+        "minimum": float(minimum_m),
+    }
+    limited_by = max(terms, key=terms.get)
+    cell = (
+        max(float(minimum_m), round(terms[limited_by] / quantum_m) * quantum_m)
+        if quantum_m > 0
+        else terms[limited_by]
+    )
+    return FootprintCell(
+        cell_m=float(round(cell, 6)),
+        range_term_m=terms["range"],
+        across_term_m=terms["across"],
+        along_term_m=terms["along"],
+        minimum_m=float(minimum_m),
+        r_emin_m=float(r_emin),
+        ping_spacing_m=float("nan") if ping_spacing_m is None else float(ping_spacing_m),
+        limited_by=limited_by,
+    )

@@ -35,7 +35,7 @@ from schemas.sonar import SonarFrame
 
 from ..common.beampattern import KNOWN_PATTERNS, ElevationPattern, pattern_for_device
 from ..common.config import ServiceSettings
-from ..common.geometry import SonarMount, rotation_zyx
+from ..common.geometry import SonarMount, range_resolution, rotation_zyx, sonar_pose
 from ..common.heightgrid import HeightGrid, coarsen_grid
 from ..common.nav_limits import altitude_sigma_unknown, nav_refusal
 from ..common.pingjoin import PingJoiner
@@ -48,7 +48,7 @@ from .highlight import (
     use_compiled_kernel,
     warm_up_compiled_kernel,
 )
-from .planning import PlanningError, detection_possible
+from .planning import PlanningError, detection_possible, footprint_cell_size
 from .store import MapStore, StoreError, StoreWriteError
 
 __all__ = ["MapperSettings", "MapperService", "main"]
@@ -74,7 +74,23 @@ class MapperSettings(ServiceSettings):
         "defaults: the makers' data). A model not listed is taken as paper 001's hard-edged beam, and the "
         "mapper's health says so. {shape: hard} for a simulated world without beam tails (realism ideal).",
     )
-    cell_size_m: float = Field(0.05, gt=0, description="Height-grid cell size (m).")
+    cell_size_m: float | Literal["auto"] = Field(
+        "auto",
+        description="Height-grid cell size (m), or 'auto': from the sonar's footprint at the first two pings "
+        "(planning.footprint_cell_size: range cell, beam spacing at r_emin, ping spacing; DIDSON in the "
+        "basin 0.05 m, Reson 8101 at 10 m altitude 0.68 m). Kept in the map file: a restart or a later "
+        "dive maps on the same grid; a number the file disagrees with is refused (store degraded).",
+    )
+    min_cell_size_m: float = Field(
+        0.05, gt=0, description="cell_size_m auto: never finer than this (m)."
+    )
+    grid_upper_tolerance_m: float | None = Field(
+        0.03,
+        ge=0,
+        description="A cell's height is confirmed by scan lines that agree on it: within the grid's 0.03 m "
+        "below and this far above (m; heightgrid, issue 15). None: any higher line confirms it (a rising "
+        "sequence of beam-tail artefacts on a coarse grid did: 158 false triggers on moored-mine).",
+    )
     commit_every_lines: int = Field(20, ge=1, description="Commit the store after this many scan lines...")
     commit_every_s: float = Field(
         0.5, gt=0, description="...or this long after the oldest uncommitted one (s)."
@@ -172,6 +188,9 @@ class MapperService(Service):
         self.pings_on_plane = 0  # pings mapped above navigation's sloped plane (seafloor 'navigation_plane')
         self.unpublished: dict[int, ScanLine] = {}
         self.last_summary = 0.0
+        self.cell = None  # planning.FootprintCell once cell_size_m auto is derived
+        self.cell_known = False  # the grid is on the map's cell (the file's, fixed, or derived)
+        self.held = None  # (frame, nav, wall time): cell_size_m auto's first ping, until the second comes
 
     def setup(self) -> None:
         s = self.settings
@@ -183,7 +202,7 @@ class MapperService(Service):
             else:
                 self.log.warning("compiled_kernel is set but numba is not installed: using the numpy core")
         self.store: MapStore | None = None
-        self.grid = HeightGrid(s.cell_size_m, keep_points=False)
+        self.grid = HeightGrid(self._fixed_cell() or s.min_cell_size_m, **self._grid_options())
         self.open_store()
         self.pub_line = self.publisher("mapper/scanline")
         self.pub_summary = self.publisher("mapper/summary")
@@ -207,12 +226,22 @@ class MapperService(Service):
         except (StoreError, OSError) as exc:
             self.set_degraded("store", f"{exc} (tried again every {s.store_retry_s:g} s)")
             return False
+        try:  # the map's grid: the file's, or this mapper's fixed one (claimed), or derived at the 1st pings
+            fixed = self._fixed_cell()
+            cell = fixed if fixed is not None else store.map_cell_size()
+            if cell is not None:
+                cell = store.claim_cell_size(cell, s.grid_upper_tolerance_m)
+        except StoreError as exc:  # CellSizeMismatch: another grid than the file's would be built
+            store.close()
+            self.set_degraded("store", f"{exc} (tried again every {s.store_retry_s:g} s)")
+            return False
         self.store = store
         self.set_degraded("store", None)
         # the grid keeps per-cell estimates only (memory bounded by the area mapped, not by the mission's
         # length); region queries read the points from the store, which holds them all anyway
         self.scope = scope = "all" if s.new_dive == "continue" else "this"
-        self.grid = store.load_grid(s.cell_size_m, dives=scope, keep_points=False)
+        self.grid = store.load_grid(cell or s.min_cell_size_m, dives=scope, **self._grid_options())
+        self.cell_known = cell is not None
         self.frames = len(store.scanlines(scope)[0])
         dives = store.dives()
         if dives:
@@ -223,6 +252,72 @@ class MapperService(Service):
                 "carries on" if mine else "is new", mine,
                 "every dive" if scope == "all" else "this dive",
             )  # fmt: skip
+        return True
+
+    def _grid_options(self) -> dict:
+        return {"keep_points": False, "upper_tolerance_m": self.settings.grid_upper_tolerance_m}
+
+    def _fixed_cell(self) -> float | None:
+        c = self.settings.cell_size_m
+        return None if c == "auto" else float(c)
+
+    def _settle_cell(self, frame: SonarFrame, nav: NavState, mount, R) -> bool:
+        """cell_size_m auto, no cell in the file yet: hold the first ping; at the second, derive the cell
+        from its footprint (planning.footprint_cell_size; the ping spacing is the distance between the
+        two pings' positions per ping), claim it in the store, rebuild the grid on it and map the held
+        ping. With ``mount`` None (the held ping alone, at a timeout or at the end) the along-track term
+        is left out and the held ping is mapped. True when the ping given may be mapped now."""
+        s = self.settings
+        held, self.held = self.held, None
+        alone = mount is None
+        spacing = None
+        if alone:
+            frame, nav = held[0], held[1]
+            held = None
+            tilt = math.radians(s.sonar_tilt_deg) if s.sonar_tilt_deg is not None else frame.tilt_rad
+            mount = SonarMount(tilt_rad=tilt, lever_arm_m=tuple(s.sonar_lever_arm_m))
+            R = rotation_zyx(nav.roll_rad, nav.pitch_rad, nav.yaw_rad)
+        elif held is None:
+            self.held = (frame, nav, time.monotonic())
+            return False
+        else:
+            dseq = frame.header.seq - held[0].header.seq
+            if dseq > 0:
+                d = np.asarray(nav.position_ned_m[:2]) - np.asarray(held[1].position_ned_m[:2])
+                spacing = float(np.hypot(*d)) / dseq
+        sonar_pos, _ = sonar_pose(nav.position_ned_m, R, mount)
+        altitude = float(nav.altitude_m) - float(sonar_pos[2] - nav.position_ned_m[2])
+        az = np.sort(np.asarray(frame.azimuths_rad, float))
+        spacing_az = float(np.median(np.diff(az))) if az.size > 1 else float(frame.rx_beamwidth_rad)
+        try:
+            cell = footprint_cell_size(
+                altitude,
+                mount.tilt_rad + nav.pitch_rad + 0.5 * frame.tx_beamwidth_rad,
+                spacing_az,
+                range_resolution(frame.range_min_m, frame.range_max_m, frame.image.shape[0]),
+                spacing,
+                min_support=self.grid.min_support,
+                support_radius_cells=self.grid.support_radius_cells,
+                minimum_m=s.min_cell_size_m,
+            )
+            c = self.store.claim_cell_size(cell.cell_m, s.grid_upper_tolerance_m)
+        except (PlanningError, StoreError) as exc:  # no cell from this geometry: the next pair tries
+            self._reject("cell_size", f"ping {frame.header.seq}: no grid cell from its footprint: {exc}")
+            if not alone:
+                self.held = (frame, nav, time.monotonic())
+            return False
+        self.cell, self.cell_known = cell, True
+        self.grid = self.store.load_grid(c, dives=self.scope, **self._grid_options())
+        self.log.info(
+            "grid cell %.3f m from the sonar's footprint (limited by %s): range %.3f, across %.3f at "
+            "r_emin %.1f m, along %.3f (ping spacing %.3f m), minimum %.3f",
+            c, cell.limited_by, cell.range_term_m, cell.across_term_m, cell.r_emin_m, cell.along_term_m,
+            cell.ping_spacing_m, cell.minimum_m,
+        )  # fmt: skip
+        if held is not None:
+            self.map_ping(held[0], held[1])
+        if alone:
+            self.map_ping(frame, nav)
         return True
 
     def store_failed(self, exc: StoreWriteError) -> None:
@@ -298,6 +393,8 @@ class MapperService(Service):
             return
         mount = SonarMount(tilt_rad=tilt, lever_arm_m=tuple(s.sonar_lever_arm_m))
         R = rotation_zyx(nav.roll_rad, nav.pitch_rad, nav.yaw_rad)
+        if not self.cell_known and not self._settle_cell(frame, nav, mount, R):
+            return  # cell_size_m auto: this first ping waits for the second (the ping spacing)
         gradient = nav.seafloor_gradient if s.seafloor == "navigation_plane" else None
         try:
             image = linear_amplitude(frame.image, frame.scale, frame.db_range)
@@ -389,12 +486,14 @@ class MapperService(Service):
             cells=int(sm["cells"]),
             frames=self.frames,
             rejected_frames=self.rejected_frames,
-            cell_size_m=self.settings.cell_size_m,
+            cell_size_m=self.grid.cell_size_m,
             extent_ned_m=np.asarray(extent, float),
             max_height_m=None if max_h is None or not math.isfinite(max_h) else float(max_h),
         )
 
     def on_tick(self) -> None:
+        if self.held is not None and time.monotonic() - self.held[2] >= 1.0:  # no second ping: map it alone
+            self._settle_cell(*self.held[:2], None, None)
         if self.store is None:
             if time.monotonic() - self.store_tried >= self.settings.store_retry_s:
                 self.open_store()
@@ -469,12 +568,15 @@ class MapperService(Service):
             "sonars_without_pattern": float(len(self.unknown_patterns)),
             "altitude_sigma_unknown": float(self.altitude_sigma_unknown),
             "pings_on_plane": float(self.pings_on_plane),
+            "cell_size_m": float(self.grid.cell_size_m),
         }
         return h.model_copy(update={"stats": stats})
 
     def teardown(self) -> None:
         if self.store is None:
             return
+        if self.held is not None:  # the only ping of the run: mapped on its own footprint
+            self._settle_cell(*self.held[:2], None, None)
         try:
             self.publish_durable(self.store.close())
         except StoreWriteError as exc:

@@ -27,7 +27,16 @@ The contract with the service shell ("nothing published is lost when the process
        :meth:`MapStore.load_cells` reads the last saved grid.
 
 The file (schema version 2)
-    ``meta(key, value)``: ``schema_version``, ``cell_size_m`` of the saved cells.
+    ``meta(key, value)``: ``schema_version``, ``cell_size_m`` of the saved cells, ``map_cell_size_m``:
+    the cell of the map's height grid (issue 15 item 3: derived from the sonar's footprint at the first
+    ping, :func:`~services.seafloor_mapper.planning.footprint_cell_size`), claimed once by
+    :meth:`MapStore.claim_cell_size` and kept by every later run and dive on the file. The points are the
+    record and have no cell; the key says which grid they are mapped on, so that a restart or a second
+    dive rebuilds and extends the same grid, and a mapper configured for another cell is refused
+    (:class:`CellSizeMismatch`) rather than silently building a different map from the same file.
+    A file without the key (written before it) takes the first cell claimed. ``map_upper_tolerance_m``:
+    the grid statistic's upper tolerance the last mapper confirmed with (``none`` for none), so that a
+    reader (an export, a report) rebuilds the grid the mapper published.
     ``scanlines(line PRIMARY KEY, dive, ping_seq, stamp_ns, n_points)``: one row per ping (UTC ns stamp),
     ``(dive, ping_seq)`` unique.
     ``points(line, beam, n, e, d, height)``: world NED metres and the height above the local seafloor
@@ -57,7 +66,7 @@ from schemas.errors import FlsightError
 from services.common.heightgrid import HeightGrid, MapCells, RegionPoints
 
 __all__ = [
-    "StoreError", "StoreInputError", "StoreWriteError",
+    "StoreError", "StoreInputError", "StoreWriteError", "CellSizeMismatch",
     "AddOutcome", "MapStore", "DiveInfo", "SCHEMA_VERSION",
 ]  # fmt: skip
 
@@ -103,6 +112,10 @@ CREATE TABLE IF NOT EXISTS cells (
 """
 
 
+def _upper_text(upper_tolerance_m: float | None) -> str:
+    return "none" if upper_tolerance_m is None else repr(float(upper_tolerance_m))
+
+
 def _unwritable(path: Path) -> str:
     """Why ``path`` cannot be written, as a clause for an error message ('' if no reason is seen)."""
     where = path if path.exists() else path.parent
@@ -136,6 +149,18 @@ class StoreWriteError(StoreError):
     def __init__(self, message: str, lost: tuple[int, ...]) -> None:
         super().__init__(message)
         self.lost = lost
+
+
+class CellSizeMismatch(StoreError):
+    """The map file's grid has another cell than the one asked for (``stored_m``, ``asked_m``, m).
+
+    Its points would be mapped on a different grid than every earlier run's: configure the file's cell
+    (or ``cell_size_m: auto``, which adopts it), or start a new map file."""
+
+    def __init__(self, message: str, stored_m: float, asked_m: float) -> None:
+        super().__init__(message)
+        self.stored_m = stored_m
+        self.asked_m = asked_m
 
 
 @dataclass(frozen=True)
@@ -362,6 +387,62 @@ class MapStore:
             lost,
         )
 
+    def map_cell_size(self) -> float | None:
+        """The cell (m) of this file's map grid (meta ``map_cell_size_m``), None before one is claimed."""
+        saved = self._meta("map_cell_size_m")
+        return None if saved is None else float(saved)
+
+    def claim_cell_size(self, cell_size_m: float, upper_tolerance_m: float | None | str = "keep") -> float:
+        """Make ``cell_size_m`` (m, > 0) the cell of this file's map grid, or check that it is.
+
+        The first claim on a file stores it (durable at once when no line is pending, else with those
+        lines: before any of them is published). A later claim of the same cell returns it; one of
+        another cell raises :class:`CellSizeMismatch` and changes nothing. ``upper_tolerance_m`` (m or
+        None; "keep" leaves it) is recorded as the grid statistic's (:class:`HeightGrid`) with an
+        accepted claim. Returns the map's cell (m).
+        """
+        c = float(cell_size_m)
+        if not (math.isfinite(c) and c > 0):
+            raise StoreInputError(f"cell_size_m must be a positive number of metres, got {cell_size_m!r}")
+        saved = self.map_cell_size()
+        if upper_tolerance_m != "keep" and upper_tolerance_m is not None and not (
+            math.isfinite(float(upper_tolerance_m)) and float(upper_tolerance_m) >= 0
+        ):
+            raise StoreInputError(f"upper_tolerance_m must be >= 0 m or None, got {upper_tolerance_m!r}")
+        if saved is not None:
+            if not math.isclose(saved, c, rel_tol=1e-9, abs_tol=1e-12):
+                raise CellSizeMismatch(
+                    f"{self.path}: the map in this file is on a {saved:g} m grid, this mapper asks for "
+                    f"{c:g} m; set cell_size_m to {saved:g} (or auto, which adopts the file's), or map into "
+                    "a new file",
+                    saved,
+                    c,
+                )
+        upper = self._meta("map_upper_tolerance_m")
+        if saved is not None and (upper_tolerance_m == "keep" or upper == _upper_text(upper_tolerance_m)):
+            return saved
+        try:
+            self._begin()
+            self._db.execute(
+                "INSERT OR REPLACE INTO meta (key, value) VALUES ('map_cell_size_m', ?)", (repr(c),)
+            )
+            if upper_tolerance_m != "keep":
+                self._db.execute(
+                    "INSERT OR REPLACE INTO meta (key, value) VALUES ('map_upper_tolerance_m', ?)",
+                    (_upper_text(upper_tolerance_m),),
+                )
+            if not self._pending:
+                self._db.execute("COMMIT")
+        except sqlite3.Error as exc:
+            raise self._write_failed("cannot store the map's cell size", exc) from exc
+        return c
+
+    def map_upper_tolerance(self) -> float | None | str:
+        """The grid statistic's upper tolerance (m) the mapper recorded (None: none), "unknown" when the
+        file records none (written before issue 15: the statistic had none)."""
+        v = self._meta("map_upper_tolerance_m")
+        return "unknown" if v is None else (None if v == "none" else float(v))
+
     def save_cells(self, cells: MapCells, cell_size_m: float) -> None:
         """Write (upsert) grid cells, e.g. ``store.save_cells(grid.cells(), grid.cell_size_m)``, in the open
         transaction (durable at the next commit). Cells saved with another cell size are dropped first."""
@@ -474,12 +555,17 @@ class MapStore:
         (every dive in the file), "this" (the store's own dive) or a dive id. The grid knows each line by
         its line id (:attr:`AddOutcome.line`).
 
-        ``cell_size_m`` defaults to that of the saved cells (0.05 m if none); ``grid_options`` go to
-        :class:`HeightGrid`. The result equals the grid the mapper built live from the same lines.
+        ``cell_size_m`` defaults to the map's (:meth:`map_cell_size`), else that of the saved cells, else
+        0.05 m; another one re-bins the same points on another grid (an export at a chosen resolution)
+        and writes nothing. ``grid_options`` go to :class:`HeightGrid` (``upper_tolerance_m`` defaults to
+        the one the file records). The result equals the grid the mapper built live from the same lines.
         """
         if cell_size_m is None:
-            saved = self._meta("cell_size_m")
+            saved = self._meta("map_cell_size_m") or self._meta("cell_size_m")
             cell_size_m = 0.05 if saved is None else float(saved)
+        upper = self.map_upper_tolerance()
+        if "upper_tolerance_m" not in grid_options and upper != "unknown":
+            grid_options = {**grid_options, "upper_tolerance_m": upper}  # the mapper's statistic
         grid = HeightGrid(cell_size_m, **grid_options)
         cond, args = self._dive_filter(dives, "s.dive")
         cur = self._conn().execute(
