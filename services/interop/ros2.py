@@ -325,9 +325,18 @@ _CARRIED: dict[str, Any] = {
 }
 
 
+def _plain(value: Any) -> Any:
+    """JSON of numpy values: arrays as nested lists (NaN stays NaN: Python's json writes and reads it)."""
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON")
+
+
 def fields_to_ros(msg: Message, ts: Any, *, vehicle: str = "") -> Any:
     """The DiagnosticArray with ``msg``'s fields that its ROS type does not carry (module docstring)."""
-    rest = msg.model_dump(mode="json", exclude=_CARRIED.get(msg.SCHEMA, {"header": True}))
+    rest = msg.model_dump(exclude=_CARRIED.get(msg.SCHEMA, {"header": True}))
     h = msg.header
     rest["header"] = {"seq": h.seq, "source": h.source, "frame_id": h.frame_id}
     kv = ts.types["diagnostic_msgs/msg/KeyValue"]
@@ -336,7 +345,7 @@ def fields_to_ros(msg: Message, ts: Any, *, vehicle: str = "") -> Any:
         name=f"{msg.SCHEMA}/{msg.VERSION}",
         message="flsight fields without a place in the ROS message beside this one",
         hardware_id=h.source,
-        values=[kv(key=k, value=json.dumps(v)) for k, v in rest.items()],
+        values=[kv(key=k, value=json.dumps(v, default=_plain)) for k, v in rest.items()],
     )
     return ts.types["diagnostic_msgs/msg/DiagnosticArray"](
         header=_header(ts, h.stamp_ns, ros_frame(vehicle, h.frame_id), DIAGNOSTIC_ARRAY), status=[status]
@@ -447,7 +456,7 @@ def ros_to_sonar_frame(
     beam["rx_beamwidth_rad"] = (pi.rx_beamwidths, rx_beamwidth_rad)
     for key, (reported, dflt) in beam.items():
         if key not in f:
-            value = float(np.mean(reported)) if len(reported) else dflt
+            value = float(np.mean(np.asarray(reported, np.float64))) if len(reported) else dflt
             if value is None:
                 raise Ros2MappingError(T, f"ping_info.{key[:2]}_beamwidths", "empty and no default given")
             f[key] = value
