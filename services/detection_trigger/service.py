@@ -556,6 +556,7 @@ class TriggerService(Service):
             "window_deferred": float(self.objects.counters.window_deferred),
             "window_skipped_lines": float(self.lines_not_looked),
             "nav_over_limit_states": float(self.nav_over_limit_states),
+            "cell_size_m": float(self.grid.cell_size_m),
         }
         return h.model_copy(update={"stats": stats})
 
