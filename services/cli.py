@@ -288,6 +288,20 @@ def _cmd_map_export(args: argparse.Namespace) -> int:
     return exit_codes.OK
 
 
+def _cmd_mcap_convert(args: argparse.Namespace) -> int:
+    from .interop import convert
+
+    def progress(report) -> None:
+        print(f"converting: {report.total_in} messages, {report.seconds:.1f} s", file=sys.stderr, flush=True)
+
+    # a missing or unreadable input: ReaderError (exit 3); an unavailable profile: ConfigError (exit 2)
+    report = convert(args.input, args.output, args.profile, None if args.quiet else progress)
+    print(report.format())
+    if not report.total_out:  # nothing the profile could write: not a success
+        return exit_codes.INCOMPLETE
+    return exit_codes.OK
+
+
 def _cmd_certs(args: argparse.Namespace) -> int:
     from .common.certs import add_vehicle, create_deployment, parse_host_args
 
@@ -486,6 +500,19 @@ def build_parser() -> argparse.ArgumentParser:
         "summary.json): the LAS in UTM with its CRS, map.tif, a lat/lon graticule on the PNG.",
     )
     e.set_defaults(func=_cmd_map_export)
+
+    s = sub.add_parser("mcap", help="Turn flsight MCAP recordings into files other tools open.")
+    msub = s.add_subparsers(dest="mcap_command", required=True)
+    c = msub.add_parser(
+        "convert",
+        help="Convert a recording (flsight record, demo --record): foxglove (Foxglove's schemas) or "
+        "ros2 (rosbag2).",
+    )
+    c.add_argument("input", metavar="IN", help="The flsight MCAP recording.")
+    c.add_argument("output", metavar="OUT", help="The MCAP file to write (overwritten).")
+    c.add_argument("--profile", required=True, choices=["foxglove", "ros2"], help="What to write.")
+    c.add_argument("--quiet", action="store_true", help="No progress lines.")
+    c.set_defaults(func=_cmd_mcap_convert)
 
     s = sub.add_parser("certs", help="Create the CA, vehicle and topside certificates of a deployment.")
     s.add_argument("--out", required=True, help="Folder to write into (e.g. /etc/flsight/certs).")

@@ -36,6 +36,8 @@ __all__ = [
     "rot_z",
     "rotation_zyx",
     "euler_zyx",
+    "R_ENU_NED",
+    "quaternion_xyzw",
     "wrap_angle",
     "skew",
     "so3_exp",
@@ -114,6 +116,35 @@ def euler_zyx(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
     yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
     return roll, pitch, yaw
+
+
+# World NED -> world ENU (x east, y north, z up, REP-103's world axes): ``v_enu = R_ENU_NED @ v_ned``.
+# A proper rotation (det +1; 180 deg about (1, 1, 0)/sqrt 2), so it is a transform, not a mirror.
+R_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+
+
+def quaternion_xyzw(R) -> np.ndarray:
+    """Unit quaternion ``[x, y, z, w]`` (``w >= 0``) of a 3x3 rotation matrix, Hamilton convention as ROS
+    and Foxglove take it (``R v = q v q*``). Shepperd's method: it divides by the largest of the trace
+    and the diagonal terms, so it stays accurate near 180 deg."""
+    m = np.asarray(R, float)
+    t = m[0, 0] + m[1, 1] + m[2, 2]
+    if t > 0.0:
+        s = 2.0 * math.sqrt(t + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    qa = np.array(q)
+    if qa[3] < 0.0:
+        qa = -qa
+    return qa / np.linalg.norm(qa)
 
 
 def wrap_angle(angle):
