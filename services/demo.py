@@ -473,19 +473,23 @@ def _tracker_truth_lines(t: dict[str, Any]) -> list[str]:
         "",
         "### Against the true echoes (simulator truth; services/tracker_truth.py)",
         "",
-        "| object | in view (pings) | tracked (pings) | track ids | prediction RMS nav-aided (m) | "
-        "constant velocity (m) | echo extent (m) |",
-        "|---|---|---|---|---|---|---|",
+        "Prediction RMS against the true echo centroid, and (point) against the true image of the world "
+        "point under the track.",
+        "",
+        "| object | in view (pings) | tracked (pings) | track ids | prediction nav-aided (m) | "
+        "constant velocity (m) | point: nav-aided (m) | constant velocity (m) | echo extent (m) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     clutter = [o for o in t["objects"] if o.get("clutter")]
     for o in t["objects"]:
         if o.get("clutter"):
             continue
         share = "" if o["tracked_share"] is None else f" ({100 * o['tracked_share']:.0f} %)"
-        rm = o["prediction_rmse_m"]
+        rm, rp_o = o["prediction_rmse_m"], o["prediction_rmse_point_m"]
         lines.append(
             f"| {o['id']} | {o['in_view_pings']} | {o['tracked_pings']}{share} | {len(o['track_ids'])} | "
-            f"{m(rm['nav_aided'])} | {m(rm['constant_velocity'])} | {m(o.get('echo_extent_m'))} |"
+            f"{m(rm['nav_aided'])} | {m(rm['constant_velocity'])} | {m(rp_o['nav_aided'])} | "
+            f"{m(rp_o['constant_velocity'])} | {m(o.get('echo_extent_m'))} |"
         )
     if clutter:
         seen = [o for o in clutter if o["in_view_pings"]]
@@ -498,6 +502,7 @@ def _tracker_truth_lines(t: dict[str, Any]) -> list[str]:
         ]
     rm, ratio, pairs = t["prediction_rmse_truth_m"], t["prediction_ratio_truth"], t["prediction_pairs_truth"]
     rp = t.get("replay", {})
+    pt, ptr = t["prediction_rmse_truth_point_m"], t["prediction_ratio_truth_point"]
     false, conf = t["false_tracks_by_model"], t["confirmed_tracks_by_model"]
     lines += [
         "",
@@ -512,6 +517,11 @@ def _tracker_truth_lines(t: dict[str, Any]) -> list[str]:
         f"{m(rm['nav_aided_turning'])} m ({pairs['nav_aided_turning']}), constant velocity "
         f"{m(rm['constant_velocity_turning'])} m ({pairs['constant_velocity_turning']}), ratio "
         f"{m(ratio['nav_aided_over_constant_velocity_turning'])}",
+        f"- the same predictions against the true image of the world point under each track's previous "
+        f"state (no offset from the centroid): whole pass nav-aided {m(pt['nav_aided'])} m, constant "
+        f"velocity {m(pt['constant_velocity'])} m, ratio {m(ptr['nav_aided_over_constant_velocity'])}; "
+        f"in turns {m(pt['nav_aided_turning'])} m against {m(pt['constant_velocity_turning'])} m, ratio "
+        f"{m(ptr['nav_aided_over_constant_velocity_turning'])}",
         "- scored on a replay of the tracker's pipeline on the same frames and navigation states, which "
         + (
             "reproduces the live tracker's figures"

@@ -100,6 +100,26 @@ FIGURES: list[tuple[str, str, str]] = [
         "tracker prediction vs true echo in turns, nav-aided / constant velocity",
         "max",
     ),
+    (
+        "tracker.prediction_rmse_truth_point_m.nav_aided",
+        "tracker prediction vs true point, nav-aided (m)",
+        "max",
+    ),
+    (
+        "tracker.prediction_rmse_truth_point_m.constant_velocity",
+        "tracker prediction vs true point, constant velocity (m)",
+        "max",
+    ),
+    (
+        "tracker.prediction_ratio_truth_point.nav_aided_over_constant_velocity",
+        "tracker prediction vs true point, nav-aided / constant velocity",
+        "max",
+    ),
+    (
+        "tracker.prediction_ratio_truth_point.nav_aided_over_constant_velocity_turning",
+        "tracker prediction vs true point in turns, nav-aided / constant velocity",
+        "max",
+    ),
     ("tracker.false_tracks", "tracker false tracks (confirmed, on no object)", "max"),
     ("tracker.false_tracks_per_600_pings", "tracker false tracks per 600 pings", "max"),
     ("tracker.coverage.worst_tracked_share", "tracker coverage, worst object's tracked share", "min"),

@@ -48,6 +48,14 @@ ranges: a true range times ``PingTruth.range_scale``):
   scored against the whole echo's centroid: the figure then holds the track's offset from the
   centroid, for both models alike; compare models, not absolute values, on extended objects
   (``echo_extent_m``: the median over its pings of the farthest footprint cell from the centroid).
+* *point prediction error* (``prediction_rmse_truth_point_m``, per object ``prediction_rmse_point_m``):
+  the same prediction against where the world point under the track's state at ping ``k-1`` shows
+  at ``k``: that state's ray placed on the horizontal plane at the depth of ``o``'s true echo centroid
+  (``geometry.elevation_on_plane``, the elevation the image lost), moved into ping ``k``'s true sonar
+  pose (``geometry.world_to_sonar_polar``): what a perfect one-ping-ahead predictor of a still point
+  outputs. It leaves out the track's offset from the centroid, so it is the figure that compares the
+  models on an extended object (a 28 m wreck), and it needs a state at the previous ping (the pings
+  consecutive). Both ignore detection noise: neither compares with a detection.
 
 Pure: no transport. :class:`TruthScorer` takes one ping at a time (truth, yaw rate, both models'
 tracks) and keeps only the per-ping associations.
@@ -63,6 +71,8 @@ from typing import Any
 import numpy as np
 
 from schemas.errors import FlsightError
+
+from .common.geometry import elevation_on_plane, sonar_polar_to_world, world_to_sonar_polar
 
 __all__ = [
     "FALSE_TRACK_ON_OBJECT_SHARE",
@@ -199,6 +209,19 @@ def _rms(e: Sequence[float]) -> float | None:
     return round(float(np.sqrt(np.mean(np.square(e)))), 4) if len(e) else None
 
 
+def _rmse_and_ratio(models, errors, errors_turning) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``({model: rms, model_turning: rms}, {nav_aided_over_constant_velocity[_turning]: ratio})``."""
+    rmse: dict[str, Any] = {}
+    for m in models:
+        rmse[m] = _rms(errors[m])
+        rmse[f"{m}_turning"] = _rms(errors_turning[m])
+    ratio = {}
+    for suffix in ("", "_turning"):
+        na, cv = rmse.get(f"nav_aided{suffix}"), rmse.get(f"constant_velocity{suffix}")
+        ratio[f"nav_aided_over_constant_velocity{suffix}"] = round(na / cv, 4) if na and cv else None
+    return rmse, ratio
+
+
 @dataclass
 class _ObjectTally:
     clutter: bool
@@ -207,6 +230,7 @@ class _ObjectTally:
     track_ids: set[int] = field(default_factory=set)
     extents: list[float] = field(default_factory=list)
     errors: dict[str, list[float]] = field(default_factory=dict)
+    point_errors: dict[str, list[float]] = field(default_factory=dict)
 
 
 class TruthScorer:
@@ -237,6 +261,10 @@ class TruthScorer:
         self.life: dict[str, dict[int, list[int]]] = {m: {} for m in self.models}
         self.errors: dict[str, list[float]] = {m: [] for m in self.models}
         self.errors_turning: dict[str, list[float]] = {m: [] for m in self.models}
+        self.point_errors: dict[str, list[float]] = {m: [] for m in self.models}
+        self.point_errors_turning: dict[str, list[float]] = {m: [] for m in self.models}
+        # the previous ping: (seq, truth, {model: {track id: (range, azimuth)}}) of its confirmed tracks
+        self._prev: tuple[int, Any, dict[str, dict[int, tuple[float, float]]]] | None = None
 
     def add(
         self, seq: int, truth: Any, yaw_rate_radps: float, tracks: Mapping[str, Sequence[TrackAtPing]]
@@ -250,6 +278,7 @@ class TruthScorer:
         self.turning_pings += turning
         scale = float(getattr(truth, "range_scale", 1.0))
         centroid = {o.object_id: fan_xy(o.range_m * scale, o.azimuth_rad) for o in truth.objects}
+        depth = {o.object_id: float(np.asarray(o.position_ned, float)[2]) for o in truth.objects}
         for o in truth.objects:
             tally = self.objects.setdefault(o.object_id, _ObjectTally(bool(o.is_clutter)))
             tally.in_view += 1
@@ -279,9 +308,47 @@ class TruthScorer:
                     self.errors[model].append(e)
                     if turning:
                         self.errors_turning[model].append(e)
+                    target = self._point_target(seq, model, t.track_id, truth, depth[oid])
+                    if target is not None:
+                        e = float(
+                            np.linalg.norm(fan_xy(t.predicted_range_m, t.predicted_azimuth_rad) - target)
+                        )
+                        tally.point_errors.setdefault(model, []).append(e)
+                        self.point_errors[model].append(e)
+                        if turning:
+                            self.point_errors_turning[model].append(e)
             if model == self.published:
                 for oid in set(on.values()):
                     self.objects[oid].tracked += 1
+        self._prev = (
+            seq,
+            truth,
+            {
+                m: {
+                    t.track_id: (t.range_m, t.azimuth_rad)
+                    for t in tracks.get(m, ())
+                    if t.status == "confirmed"
+                }
+                for m in self.models
+            },
+        )
+
+    def _point_target(self, seq: int, model: str, track_id: int, truth: Any, depth_ned_m: float):
+        """Where the world point under the track's state at the previous ping shows at this ping (fan
+        plane, m), by the true poses (module doc, *point*); None without a previous ping or state, or
+        where that ray meets no plane at the object's depth."""
+        if self._prev is None or self._prev[0] != seq - 1 or track_id not in self._prev[2][model]:
+            return None
+        truth0 = self._prev[1]
+        r_img, a = self._prev[2][model][track_id]
+        r = r_img / float(getattr(truth0, "range_scale", 1.0))
+        p0, R0 = np.asarray(truth0.sonar_position_ned, float), np.asarray(truth0.R_world_sonar, float)
+        e, ok = elevation_on_plane(r, a, R0, depth_ned_m - p0[2])
+        if not bool(ok):
+            return None
+        world = sonar_polar_to_world(r, a, float(e), p0, R0)
+        r1, a1, _ = world_to_sonar_polar(world, truth.sonar_position_ned, truth.R_world_sonar)
+        return fan_xy(float(r1) * float(getattr(truth, "range_scale", 1.0)), float(a1))
 
     def false_tracks(self, model: str) -> list[int]:
         """Confirmed tracks of ``model`` on an object on fewer than half their confirmed pings."""
@@ -302,17 +369,12 @@ class TruthScorer:
                     "echo_extent_m": round(float(np.median(t.extents)), 3) if t.extents else None,
                     "prediction_rmse_m": {m: _rms(t.errors.get(m, [])) for m in self.models},
                     "prediction_pairs": {m: len(t.errors.get(m, [])) for m in self.models},
+                    "prediction_rmse_point_m": {m: _rms(t.point_errors.get(m, [])) for m in self.models},
                 }
             )
         false = {m: len(self.false_tracks(m)) for m in self.models}
-        rmse = {}
-        for m in self.models:
-            rmse[m] = _rms(self.errors[m])
-            rmse[f"{m}_turning"] = _rms(self.errors_turning[m])
-        ratio = {}
-        for suffix in ("", "_turning"):
-            na, cv = rmse.get(f"nav_aided{suffix}"), rmse.get(f"constant_velocity{suffix}")
-            ratio[f"nav_aided_over_constant_velocity{suffix}"] = round(na / cv, 4) if na and cv else None
+        rmse, ratio = _rmse_and_ratio(self.models, self.errors, self.errors_turning)
+        rmse_point, ratio_point = _rmse_and_ratio(self.models, self.point_errors, self.point_errors_turning)
         return {
             "objects": objects,
             "false_tracks": false[self.published],
@@ -326,6 +388,12 @@ class TruthScorer:
             "prediction_pairs_truth": {
                 **{m: len(self.errors[m]) for m in self.models},
                 **{f"{m}_turning": len(self.errors_turning[m]) for m in self.models},
+            },
+            "prediction_rmse_truth_point_m": rmse_point,
+            "prediction_ratio_truth_point": ratio_point,
+            "prediction_pairs_truth_point": {
+                **{m: len(self.point_errors[m]) for m in self.models},
+                **{f"{m}_turning": len(self.point_errors_turning[m]) for m in self.models},
             },
             "truth_pings": self.pings,
             "turning_pings": self.turning_pings,

@@ -27,6 +27,10 @@ def test_demo_scores_the_tracker_against_the_truth(tmp_path):
         "nav_aided_turning",
         "constant_velocity_turning",
     }
+    assert set(t["prediction_rmse_truth_point_m"]) == set(t["prediction_rmse_truth_m"])
+    # a point prediction needs the track's state at the previous ping: never more pairs than centroid ones
+    for k, n in t["prediction_pairs_truth_point"].items():
+        assert 0 <= n <= t["prediction_pairs_truth"][k]
     # the replay the truth is scored on is the live tracker: the same confirmed tracks and updates
     assert t["replay"]["matches_live"], t["replay"]
     assert t["confirmed_tracks_by_model"]["nav_aided"] == t["tracks_confirmed"]
@@ -69,6 +73,7 @@ def test_demo_scores_the_tracker_against_the_truth(tmp_path):
         "tracker.false_tracks",
         "tracker.prediction_rmse_truth_m.nav_aided",
         "tracker.coverage.worst_tracked_share",
+        "tracker.prediction_ratio_truth_point.nav_aided_over_constant_velocity",
     ):
         assert key in {k for k, _, _ in FIGURES}
         assert stats[key].worst == pytest.approx(stats[key].mean)

@@ -224,3 +224,58 @@ def test_prediction_of_a_real_tracker_step() -> None:
     (t6,) = tracks_at_ping(steps[6])  # no detection: the state is the prediction, near 10.6 m
     assert t6.predicted_range_m == steps[6].tracks[0].range_m
     assert t6.predicted_range_m == pytest.approx(10.6, abs=0.02)
+
+
+def posed(seq: int, p, R, *objects: ObjectEcho) -> PingTruth:
+    """A truth with the sonar at ``p`` (NED, m) turned by ``R`` (sonar axes: forward, starboard, down)."""
+    return PingTruth(
+        seq, seq * 100_000_000, np.asarray(p, float), np.asarray(R, float), tuple(objects),
+        np.full(11, np.nan), np.full(11, np.nan), 1.0,
+    )  # fmt: skip
+
+
+def deep(o: ObjectEcho, down_m: float) -> ObjectEcho:
+    """``o`` with its echo centroid ``down_m`` below the world origin."""
+    return ObjectEcho(
+        o.object_id, o.is_clutter, o.energy, o.range_m, o.azimuth_rad, np.array([0.0, 0.0, down_m]),
+        o.cells, o.bbox, o.n_rays,
+    )  # fmt: skip
+
+
+def test_point_prediction_follows_the_world_point_under_the_track() -> None:
+    # the sonar level (R = I), 1 m north between pings; the object's echo 3 m below it. The track's state
+    # at 5 m, azimuth 0, lies on that plane 4 m ahead (3-4-5); one metre on it is sqrt(3² + 3²) ahead
+    s = TruthScorer(MODELS, "nav_aided", GEOM)
+    obj0 = deep(echo("mine", 5.0, [39, 40]), 3.0)
+    obj1 = deep(echo("mine", 4.0, [29, 30, 31, 32, 33]), 3.0)  # centroid 4.0 m; rows 3.95-4.35 m
+    s.add(0, posed(0, [0, 0, 0], np.eye(3), obj0), 0.0, {"nav_aided": [track(1, 5.0)]})
+    s.add(1, posed(1, [1, 0, 0], np.eye(3), obj1), 0.0, {"nav_aided": [track(1, 4.25, 4.3)]})
+    r = s.result()
+    assert r["prediction_rmse_truth_point_m"]["nav_aided"] == pytest.approx(4.3 - math.sqrt(18), abs=1e-4)
+    assert r["prediction_rmse_truth_m"]["nav_aided"] == pytest.approx(0.3, abs=1e-4)  # from the centroid
+    assert r["objects"][0]["prediction_rmse_point_m"]["nav_aided"] == pytest.approx(0.0574, abs=1e-4)
+
+
+def test_point_prediction_in_a_turn() -> None:
+    # the sonar yaws 0.1 rad to starboard in place: a point dead ahead at 10 m is now at azimuth -0.1 rad
+    c, sn = math.cos(0.1), math.sin(0.1)
+    R1 = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])  # the sonar's forward axis (c, s, 0)
+    port = echo("mine", 10.0, [89, 90], beam=0)  # beam 0: azimuth -0.1 rad
+    for predicted_az, want in ((-0.1, 0.0), (0.0, 20 * math.sin(0.05))):
+        s = TruthScorer(MODELS, "nav_aided", GEOM)
+        s.add(0, posed(0, [0, 0, 0], np.eye(3), MINE), 0.0, {"nav_aided": [track(1, 10.0)]})
+        t1 = TrackAtPing(1, "confirmed", 10.0, -0.1, 10.0, predicted_az)
+        s.add(1, posed(1, [0, 0, 0], R1, port), 0.06, {"nav_aided": [t1]})
+        r = s.result()
+        assert r["prediction_rmse_truth_point_m"]["nav_aided"] == pytest.approx(want, abs=1e-4)
+        assert r["prediction_rmse_truth_point_m"]["nav_aided_turning"] == pytest.approx(want, abs=1e-4)
+
+
+def test_point_prediction_needs_the_previous_ping() -> None:
+    s = TruthScorer(MODELS, "nav_aided", GEOM)
+    s.add(0, truth(0, MINE), 0.0, {"nav_aided": [track(1, 10.0)]})
+    s.add(2, truth(2, MINE), 0.0, {"nav_aided": [track(1, 10.0, 10.1)]})  # ping 1 missing: no anchor
+    r = s.result()
+    assert (
+        r["prediction_pairs_truth_point"]["nav_aided"] == 0 and r["prediction_pairs_truth"]["nav_aided"] == 1
+    )
