@@ -174,7 +174,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
     session = _stop.wait_for(lambda: open_session(settings), name="connect")  # a signal: leave at once
     try:
         try:
-            rec = BusRecorder(session, Keys(args.vehicle_id), args.out, {"vehicle_id": args.vehicle_id})
+            meta = {"vehicle_id": args.vehicle_id}
+            rec = BusRecorder(session, Keys(args.vehicle_id), args.out, meta, profile=args.profile)
         except OSError as exc:  # a folder it cannot write: a bad argument, nothing recorded
             print(f"flsight record: cannot write {args.out}: {exc.strerror or exc}", file=sys.stderr)
             return exit_codes.CONFIG
@@ -465,6 +466,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447).")
     s.add_argument("--vehicle-id", default="auv1", help="Vehicle to record.")
     s.add_argument("--duration", type=float, default=None, help="Stop after this many seconds.")
+    s.add_argument(
+        "--profile",
+        choices=["flsight", "foxglove"],
+        default="flsight",
+        help="flsight: the bus as it is, for flsight replay (default); foxglove: Foxglove's schemas "
+        "(what mcap convert --profile foxglove writes).",
+    )
     s.add_argument("--quiet", action="store_true", help="No connecting line, no count of what was written.")
     _add_connect_timeout(s)
     s.set_defaults(func=_cmd_record)

@@ -1,7 +1,9 @@
 """``flsight record``: a client that writes every message on a vehicle's bus to MCAP.
 
 The Zenoh callback only enqueues; one writer thread owns the file (MCAP writing, and the chunk
-compression it does, never runs on Zenoh's threads).
+compression it does, never runs on Zenoh's threads). Profiles (:data:`RECORD_PROFILES`): ``flsight``
+(the bus payloads as they are, services/sensor_bridge/recording.py: what ``flsight replay`` plays) or
+``foxglove`` (Foxglove's schemas, services/interop/foxglove.py: what Foxglove opens; not replayable).
 """
 
 from __future__ import annotations
@@ -14,22 +16,43 @@ from pathlib import Path
 import zenoh
 
 from schemas.codec import header_of
+from schemas.errors import ConfigError
 from schemas.keys import Keys
 
 from .recording import McapRecorder
 
-__all__ = ["BusRecorder"]
+__all__ = ["BusRecorder", "RECORD_PROFILES", "open_recorder"]
 
 _STOP = object()
+RECORD_PROFILES = ("flsight", "foxglove")
+
+
+def open_recorder(path: str | Path, metadata: dict[str, str] | None = None, profile: str = "flsight"):
+    """A writer with ``write(key, payload, encoding, log_time_ns, publish_time_ns)``, ``count`` and
+    ``close()`` for ``profile``; :class:`ConfigError` for an unknown one or a missing package."""
+    if profile == "flsight":
+        return McapRecorder(path, metadata)
+    if profile == "foxglove":
+        try:
+            from ..interop.foxglove import FoxgloveWriter
+        except ModuleNotFoundError as exc:
+            raise ConfigError(f"record --profile foxglove needs the Python package {exc.name!r}") from None
+        return FoxgloveWriter(path, metadata)
+    raise ConfigError(f"unknown recording profile {profile!r}; known: {', '.join(RECORD_PROFILES)}")
 
 
 class BusRecorder:
     """Records ``flsight/<vehicle_id>/**`` from an open session until :meth:`close`."""
 
     def __init__(
-        self, session: zenoh.Session, keys: Keys, path: str | Path, metadata: dict[str, str] | None = None
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        path: str | Path,
+        metadata: dict[str, str] | None = None,
+        profile: str = "flsight",
     ) -> None:
-        self.recorder = McapRecorder(path, metadata)
+        self.recorder = open_recorder(path, metadata, profile)
         self._queue: queue.Queue = queue.Queue()
         self._thread = threading.Thread(target=self._write, name="mcap-writer", daemon=True)
         self._thread.start()

@@ -2,7 +2,9 @@
 
 Layout: one MCAP channel per key expression (``message_encoding = "msgpack"``: the payload is the
 bus payload, byte for byte), one MCAP schema per flsight schema and version (``encoding =
-"jsonschema"``, the message's JSON Schema), ``log_time`` = when the recorder received it,
+"jsonschema"``, the message's JSON Schema with ``x-flsight-field-order`` on it and on every nested
+model, as ``flsight schema`` writes it: the msgpack body is positional, and the sorted ``properties``
+do not give the order a generic reader needs), ``log_time`` = when the recorder received it,
 ``publish_time`` = the message's ``stamp_ns``. A metadata record ``flsight`` carries what produced the
 run (scenario, seed, vehicle id), so a replay can be judged against the same ground truth.
 
@@ -23,11 +25,19 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from schemas.codec import parse_encoding
+from schemas.fields import field_order, nested_models
 from schemas.registry import MESSAGES
 
 from .readers.errors import CorruptRecordError
 
-__all__ = ["McapRecorder", "RecordedMessage", "read_recording", "recording_metadata", "MCAP_MAGIC"]
+__all__ = [
+    "McapRecorder",
+    "RecordedMessage",
+    "read_recording",
+    "recording_metadata",
+    "schema_document",
+    "MCAP_MAGIC",
+]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -39,6 +49,25 @@ class RecordedMessage:
     encoding: str
     log_time_ns: int
     publish_time_ns: int
+
+
+def schema_document(cls) -> dict:
+    """The JSON Schema a recording stores for ``cls``: pydantic's, plus the field order of the positional
+    msgpack body (``x-flsight-field-order``, on the message and on each nested model's ``$defs`` entry)
+    and the body's layout, the keys :func:`schemas.registry.write_json_schemas` adds."""
+    schema = cls.model_json_schema(by_alias=True)
+    schema["x-flsight-version"] = cls.VERSION
+    schema["x-flsight-encoding"] = f"application/msgpack;{cls.SCHEMA}/{cls.VERSION}"
+    schema["x-flsight-body"] = (
+        "msgpack array of the field values in x-flsight-field-order (nested models likewise, numpy "
+        "arrays as [dtype, shape, offset] into the payload's blob); see schemas/codec.py"
+    )
+    schema["x-flsight-field-order"] = field_order(cls)
+    defs = schema.get("$defs", {})
+    for sub in nested_models(cls)[1:]:
+        if sub.__name__ in defs:
+            defs[sub.__name__]["x-flsight-field-order"] = field_order(sub)
+    return schema
 
 
 class McapRecorder:
@@ -62,7 +91,7 @@ class McapRecorder:
             parsed = parse_encoding(encoding)
             name, version = parsed if parsed else (encoding or "unknown", 0)
             cls = MESSAGES.get(name)
-            data = json.dumps(cls.model_json_schema(by_alias=True)).encode() if cls else b""
+            data = json.dumps(schema_document(cls)).encode() if cls else b""
             self._schemas[encoding] = self._writer.register_schema(f"{name}/{version}", "jsonschema", data)
         return self._schemas[encoding]
 
