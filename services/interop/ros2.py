@@ -31,9 +31,10 @@ each of the above           ``<its topic>/flsight_fields``     ``diagnostic_msgs
 Every other flsight topic is counted in the report's ``skipped`` (reason ``no ROS 2 mapping: <topic>``).
 
 **The fields a ROS type has no place for** travel beside it, on ``<topic>/flsight_fields``: a
-DiagnosticArray with the same header stamp, one DiagnosticStatus named ``<schema>/<version>`` whose
-KeyValues are the remaining flsight fields, each value as JSON (floats by ``repr``: exact), and
-``header`` (seq, source, flsight frame id). With them the inverse mappings (``ros_to_*``) give back the
+DiagnosticArray with the same header stamp and one DiagnosticStatus named ``<schema>/<version>``, whose
+KeyValue ``flsight`` is a JSON object of the remaining flsight fields (floats by ``repr``: exact; NaN as
+``NaN``) and ``header`` (seq, source, flsight frame id). One JSON text, not a KeyValue per field: a
+third of the cost (the conversion's speed floor). With them the inverse mappings (``ros_to_*``) give back the
 flsight message field for field; without them (a message from a foreign ROS 2 driver) the inverse takes
 what the ROS message has and the caller's defaults. Values that ROS stores as float32 (sonar ranges,
 frequency, sound speed, beam widths) are carried exactly in the fields.
@@ -141,6 +142,7 @@ ROS_TOPICS: dict[str, tuple[str, str]] = {
     "trigger/event": ("trigger/event", MARKER_ARRAY),
 }
 FIELDS_SUFFIX = "/flsight_fields"
+FIELDS_KEY = "flsight"  # the KeyValue of a fields DiagnosticStatus that holds them, as a JSON object
 
 # NED -> ENU and FRD -> FLU: fixed axis swaps, symmetric, each its own inverse (module docstring)
 T_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -345,7 +347,7 @@ def fields_to_ros(msg: Message, ts: Any, *, vehicle: str = "") -> Any:
         name=f"{msg.SCHEMA}/{msg.VERSION}",
         message="flsight fields without a place in the ROS message beside this one",
         hardware_id=h.source,
-        values=[kv(key=k, value=json.dumps(v, default=_plain)) for k, v in rest.items()],
+        values=[kv(key=FIELDS_KEY, value=json.dumps(rest, default=_plain))],
     )
     return ts.types["diagnostic_msgs/msg/DiagnosticArray"](
         header=_header(ts, h.stamp_ns, ros_frame(vehicle, h.frame_id), DIAGNOSTIC_ARRAY), status=[status]
@@ -357,10 +359,16 @@ def ros_fields(diag: Any, cls: type[Message]) -> dict[str, Any]:
     want = f"{cls.SCHEMA}/{cls.VERSION}"
     for status in diag.status:
         if status.name == want:
+            text = next((kv.value for kv in status.values if kv.key == FIELDS_KEY), None)
+            if text is None:
+                raise Ros2MappingError(DIAGNOSTIC_ARRAY, "status.values", f"no key {FIELDS_KEY!r}")
             try:
-                return {kv.key: json.loads(kv.value) for kv in status.values}
+                fields = json.loads(text)
             except ValueError as exc:
                 raise Ros2MappingError(DIAGNOSTIC_ARRAY, "status.values", f"not JSON: {exc}") from None
+            if not isinstance(fields, dict):
+                raise Ros2MappingError(DIAGNOSTIC_ARRAY, "status.values", "not a JSON object")
+            return fields
     raise Ros2MappingError(DIAGNOSTIC_ARRAY, "status.name", f"no status named {want!r}")
 
 
@@ -377,13 +385,27 @@ def _build(cls: type[Message], header: Header, values: dict[str, Any], msgtype: 
 # --------------------------------------------------------------------------------------------
 
 
+_DIRECTIONS: dict[bytes, list[Any]] = {}  # azimuth table's bytes -> its Vector3s (a sonar sends one table)
+
+
+def _beam_directions(ts: Any, az: np.ndarray) -> list[Any]:
+    """``(0, sin θ, cos θ)`` per beam, the same list for the same table (read-only to rosbags); bounded."""
+    key = az.tobytes()
+    dirs = _DIRECTIONS.get(key)
+    if dirs is None:
+        vec3 = ts.types["geometry_msgs/msg/Vector3"]
+        dirs = [vec3(x=0.0, y=y, z=z) for y, z in zip(np.sin(az).tolist(), np.cos(az).tolist(), strict=True)]
+        if len(_DIRECTIONS) >= 16:
+            _DIRECTIONS.clear()
+        _DIRECTIONS[key] = dirs
+    return dirs
+
+
 def sonar_frame_to_ros(msg: SonarFrame, ts: Any, *, vehicle: str = "") -> Any:
     """ProjectedSonarImage of a sonar frame (module docstring: directions, ranges, image)."""
     t = ts.types
     az = msg.azimuths_rad
     n = az.shape[0]
-    s, c = np.sin(az), np.cos(az)
-    vec3 = t["geometry_msgs/msg/Vector3"]
     image = np.ascontiguousarray(msg.image, dtype=msg.image.dtype.newbyteorder("<"))
     ping = t["marine_acoustic_msgs/msg/PingInfo"](
         frequency=float(msg.frequency_hz),
@@ -402,7 +424,7 @@ def sonar_frame_to_ros(msg: SonarFrame, ts: Any, *, vehicle: str = "") -> Any:
             ts, msg.header.stamp_ns, ros_frame(vehicle, msg.header.frame_id), PROJECTED_SONAR_IMAGE
         ),
         ping_info=ping,
-        beam_directions=[vec3(x=0.0, y=float(y), z=float(z)) for y, z in zip(s, c, strict=True)],
+        beam_directions=_beam_directions(ts, az),
         ranges=msg.ranges_m.astype(np.float32),
         image=data,
     )
@@ -618,6 +640,20 @@ _STATUS_RGBA = {
 TRACKS_NS, TRACK_LABELS_NS, TRIGGER_NS_PREFIX = "tracks", "track_labels", "trigger/"
 
 
+@lru_cache(maxsize=1)
+def _no_texture(ts: Any) -> Any:
+    """The empty texture every marker carries (one object: serialisation only reads it)."""
+    t = ts.types
+    return t["sensor_msgs/msg/CompressedImage"](
+        header=_header(ts, 0, "", MARKER_ARRAY), format="", data=np.empty(0, np.uint8)
+    )
+
+
+@lru_cache(maxsize=1)
+def _no_mesh(ts: Any) -> Any:
+    return ts.types["visualization_msgs/msg/MeshFile"](filename="", data=np.empty(0, np.uint8))
+
+
 def _marker(ts: Any, header: Any, ns: str, mid: int, mtype: int, pos: Any, scale: Any, rgba: Any, text=""):
     t = ts.types
     return t["visualization_msgs/msg/Marker"](
@@ -637,13 +673,11 @@ def _marker(ts: Any, header: Any, ns: str, mid: int, mtype: int, pos: Any, scale
         points=[],
         colors=[],
         texture_resource="",
-        texture=t["sensor_msgs/msg/CompressedImage"](
-            header=_header(ts, 0, "", MARKER_ARRAY), format="", data=np.empty(0, np.uint8)
-        ),
+        texture=_no_texture(ts),
         uv_coordinates=[],
         text=text,
         mesh_resource="",
-        mesh_file=t["visualization_msgs/msg/MeshFile"](filename="", data=np.empty(0, np.uint8)),
+        mesh_file=_no_mesh(ts),
         mesh_use_embedded_materials=False,
     )
 
