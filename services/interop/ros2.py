@@ -826,11 +826,13 @@ _MAPPERS: dict[str, Callable[..., Any]] = {
     "trigger/event": trigger_to_ros,
 }
 
-_VOLATILE = Qos(
-    QosHistory.KEEP_LAST, 10, QosReliability.RELIABLE, QosDurability.VOLATILE, QosTime(0, 0), QosTime(0, 0),
-    QosLiveliness.AUTOMATIC, QosTime(0, 0), False,
+# /tf_static is latched (transient local, depth 1) as tf2's static broadcaster offers it; every other
+# topic offers no profile, so ``ros2 bag play`` publishes it with its default (reliable, volatile). (An
+# offered profile costs a YAML dump at each connection and again at close: 15 % of the conversion.)
+_LATCHED = Qos(
+    QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, QosTime(0, 0),
+    QosTime(0, 0), QosLiveliness.AUTOMATIC, QosTime(0, 0), False,
 )  # fmt: skip
-_LATCHED = _VOLATILE._replace(depth=1, durability=QosDurability.TRANSIENT_LOCAL)
 
 
 def convert(
@@ -861,10 +863,11 @@ def convert(
     connections: dict[tuple[str, str], Any] = {}
     static_done: dict[str, bool] = {}  # vehicle -> its /tf_static has the sonar
 
-    def put(topic: str, msgtype: str, rosmsg: Any, log_time: int, qos: Qos = _VOLATILE) -> None:
+    def put(topic: str, msgtype: str, rosmsg: Any, log_time: int, qos: Qos | None = None) -> None:
         conn = connections.get((topic, msgtype))
         if conn is None:
-            conn = writer.add_connection(topic, msgtype, typestore=ts, offered_qos_profiles=[qos])
+            offered = [qos] if qos is not None else []
+            conn = writer.add_connection(topic, msgtype, typestore=ts, offered_qos_profiles=offered)
             connections[topic, msgtype] = conn
         writer.write(conn, log_time, ts.serialize_cdr(rosmsg, msgtype))
         report.count_out(topic)
