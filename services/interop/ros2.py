@@ -116,6 +116,7 @@ __all__ = [
     "trigger_to_ros",
     "ros_to_trigger",
     "dvl_to_ros",
+    "ros_to_dvl",
     "fields_to_ros",
     "ros_fields",
 ]
@@ -323,7 +324,7 @@ _CARRIED: dict[str, Any] = {
         "rows": True,
         "points_body_m": True,
     },
-    DvlVelocity.SCHEMA: {"header": True},
+    DvlVelocity.SCHEMA: {"header": True, "velocity_mps": True, "velocity_covariance": True},
 }
 
 
@@ -811,6 +812,38 @@ def dvl_to_ros(msg: DvlVelocity, ts: Any, *, vehicle: str = "") -> Any:
         beam_velocity=np.zeros(4, np.float32),
         beam_velocity_covar=np.full(4, -1.0, np.float32),
     )
+
+
+_DVL_FRAMES = {"base_link_frd": "body", "map_ned": "earth"}
+
+
+def ros_to_dvl(
+    dvl: Any, fields: dict[str, Any] | None = None, *, seq: int = 0, source: str = ""
+) -> DvlVelocity:
+    """DvlVelocity of a Dvl: velocity and its covariance from the message; with ``fields`` (from
+    :func:`dvl_to_ros`' companion) the rest exactly, else from the message: the frame from the frame id
+    (``*/base_link_frd`` body, ``*/map_ned`` earth, else the instrument), bottom lock from the bottom
+    mode with three good beams or more, a beam's range NaN where its range covariance is negative."""
+    v = dvl.velocity
+    carried = {
+        "velocity_mps": np.array([v.x, v.y, v.z]),
+        "velocity_covariance": np.asarray(dvl.velocity_covar, float).reshape(3, 3),
+    }
+    if fields is None:
+        frame = dvl.header.frame_id.rsplit("/", 1)[-1]
+        ranges = np.asarray(dvl.range, float).copy()
+        valid = np.asarray(dvl.range_covar) >= 0 if dvl.beam_ranges_valid else np.zeros(4, bool)
+        ranges[~valid] = np.nan
+        fields = {
+            "velocity_frame": _DVL_FRAMES.get(frame, "instrument"),
+            "bottom_lock": bool(dvl.velocity_mode == 1 and dvl.num_good_beams >= 3),
+            "num_good_beams": int(dvl.num_good_beams),
+            "beam_ranges_m": ranges,
+            "beam_unit_vectors": np.array([[u.x, u.y, u.z] for u in dvl.beam_unit_vec]),
+            "sound_speed_mps": float(dvl.sound_speed),
+        }
+    header = _flsight_header(DvlVelocity, dvl.header, fields, seq=seq, source=source)
+    return _build(DvlVelocity, header, {**fields, **carried}, DVL)
 
 
 # --------------------------------------------------------------------------------------------

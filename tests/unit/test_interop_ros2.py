@@ -424,12 +424,14 @@ def test_scanline_point_cloud_in_enu(ts):
     np.testing.assert_array_equal(column("height", "<f4"), np.float32([0.1, 0.33]))
 
 
-def test_dvl_message_janus_altitude(ts):
-    """Four 30° Janus beams each 10/cos30° long: altitude 10 m, as Dvl.msg defines it."""
+def janus_dvl() -> DvlVelocity:
+    """Four 30° Janus beams each 10/cos30° long, the fourth without lock."""
     s, c = math.sin(math.radians(30)), math.cos(math.radians(30))
     units = np.array([[s, 0, c], [-s, 0, c], [0, s, c], [0, -s, c]])
-    msg = DvlVelocity.build(
+    return DvlVelocity.build(
         STAMP,
+        seq=11,
+        source="sensor_bridge/sim",
         velocity_mps=np.array([0.5, 0.1, 0.0]),
         velocity_frame="body",
         velocity_covariance=np.eye(3) * 1e-4,
@@ -438,7 +440,13 @@ def test_dvl_message_janus_altitude(ts):
         beam_ranges_m=np.array([10 / c, 10 / c, 10 / c, np.nan]),
         beam_unit_vectors=units,
         sound_speed_mps=1500.0,
+        roll_rad=0.01,
     )
+
+
+def test_dvl_message_janus_altitude(ts):
+    """Altitude of four 30° beams each 10/cos30° long: 10 m, as Dvl.msg defines it."""
+    msg = janus_dvl()
     dvl = cdr(ts, ros2.dvl_to_ros(msg, ts, vehicle="auv1"), ros2.DVL)
     assert dvl.header.frame_id == "auv1/base_link_frd"  # body FRD velocities, unchanged
     assert dvl.altitude == pytest.approx(10.0, abs=1e-12)
@@ -450,6 +458,29 @@ def test_dvl_message_janus_altitude(ts):
     assert dvl.range[3] == 0.0
     fields = ros2.ros_fields(cdr(ts, ros2.fields_to_ros(msg, ts), ros2.DIAGNOSTIC_ARRAY), DvlVelocity)
     assert math.isnan(fields["beam_ranges_m"][3])  # the beam without lock keeps its NaN in the fields
+
+
+def test_dvl_round_trip_through_rosbags_cdr(ts):
+    msg = janus_dvl()
+    dvl = cdr(ts, ros2.dvl_to_ros(msg, ts, vehicle="auv1"), ros2.DVL)
+    back = ros2.ros_to_dvl(dvl, fields_back(ts, msg, DvlVelocity))
+    assert back.header == msg.header
+    for name in DvlVelocity.model_fields:
+        np.testing.assert_array_equal(getattr(back, name), getattr(msg, name), err_msg=name)
+
+
+def test_dvl_from_a_foreign_driver_without_fields(ts):
+    msg = janus_dvl()
+    dvl = cdr(ts, ros2.dvl_to_ros(msg, ts, vehicle="auv1"), ros2.DVL)
+    back = ros2.ros_to_dvl(dvl, seq=2, source="ros2")
+    assert back.velocity_frame == "body" and back.bottom_lock and back.num_good_beams == 3
+    np.testing.assert_array_equal(back.velocity_mps, msg.velocity_mps)
+    np.testing.assert_array_equal(back.beam_ranges_m, msg.beam_ranges_m)  # NaN where no lock
+    np.testing.assert_array_equal(back.beam_unit_vectors, msg.beam_unit_vectors)
+    assert back.sound_speed_mps == 1500.0 and back.roll_rad is None
+    dvl.sound_speed = 0.0  # "unknown" in Dvl.msg: not a sound speed a DvlVelocity may carry
+    with pytest.raises(Ros2MappingError, match="sound_speed_mps"):
+        ros2.ros_to_dvl(dvl)
 
 
 def test_fields_of_another_schema_are_refused(ts):
