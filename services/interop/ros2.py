@@ -909,9 +909,7 @@ def convert(
         for rec in read_recording(in_path):
             topic = "/".join(rec.key.split("/")[2:])
             mapper = _MAPPERS.get(topic)
-            # the mission's clock: the stamps of the topics converted (health statuses and the map
-            # summary are stamped by the wall clock of the run, not the mission's)
-            report.count_in(rec.key, rec.publish_time_ns if mapper is not None else None)
+            report.count_in(rec.key, rec.publish_time_ns)  # the span: the longest of one topic's
             if progress is not None and report.total_in % 500 == 0:
                 progress(report)
             vehicle = vehicle_of_key(rec.key)
