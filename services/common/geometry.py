@@ -141,10 +141,8 @@ def quaternion_xyzw(R) -> np.ndarray:
     else:
         s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
         q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    qa = np.array(q)
-    if qa[3] < 0.0:
-        qa = -qa
-    return qa / np.linalg.norm(qa)
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return np.array(q) / (-norm if q[3] < 0.0 else norm)
 
 
 def wrap_angle(angle):

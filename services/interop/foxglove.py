@@ -24,7 +24,8 @@ topic                           schema                      from
                                                             body_frd -> sonar (the frame's tilt)
 ``<key>/scene``                 ``foxglove.SceneUpdate``    Tracks, Detections, Alert, InspectionTrigger
 ``<key>/points``                ``foxglove.PointCloud``     ScanLine: x, y, z (NED) and height, float32
-``<prefix>/mapper/map/grid``    ``foxglove.Grid``           the height map (MapGrid), at each MapSummary
+``<prefix>/mapper/map/grid``    ``foxglove.Grid``           the height map (MapGrid, per-cell maximum of
+                                                            the scan lines), every 10 s and at the end
 ``<key>``                       JSON (jsonschema)           every other message, health included
 ==============================  ==========================  =============================================
 
@@ -47,6 +48,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -135,12 +137,15 @@ FRAME_BODY = "body_frd"
 FRAME_SONAR = "sonar"
 FRAME_ENU = "world_enu"
 
-# Longer side of the fan PNG (px). 400 px shows a 512-range DIDSON frame at 1.3 rows per pixel and
-# keeps a ping's PNG near 1 ms (cv2, zlib level 1, SUB filter, RLE: bench/bench_convert.py).
-FAN_SIZE_PX = 400
+# Longer side of the fan PNG (px): 320 px show a 512-range frame at 1.6 rows per pixel (the polar
+# RawImage keeps every sample) for ~0.5 ms a ping (render 0.1 ms, PNG 0.4 ms; 400 px cost twice that):
+# cv2's PNG at zlib level 1, no row filter, RLE (the fan is half zeros), 10 % larger than its defaults and
+# 3x faster
+FAN_SIZE_PX = 320
+FAN_QUEUE = 16  # fan images in flight on the worker before the converter waits for one
 _PNG_PARAMS = [
     cv2.IMWRITE_PNG_COMPRESSION, 1,
-    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,
+    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
     cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
 ]  # fmt: skip
 
@@ -148,10 +153,9 @@ _IMAGE_ENCODING = {np.dtype("u1"): "mono8", np.dtype("<u2"): "mono16", np.dtype(
 _F32 = PackedElementFieldNumericType.Float32
 PATH_PERIOD_NS = 1_000_000_000  # one PosesInFrame per second of mission
 PATH_MAX_POSES = 5000  # the path keeps its newest poses (at 10 Hz, 8 minutes)
-GRID_PERIOD_NS = 30_000_000_000  # one map Grid per 30 s of mission, and the last at the end
-# the mapper's defaults (MapperSettings.grid_upper_tolerance_m, .max_grid_cells; a test holds them equal):
-# not imported from the service, whose import (zenoh, the store) would double a short conversion's time
-MAPPER_UPPER_TOLERANCE_M = 0.03
+GRID_PERIOD_NS = 10_000_000_000  # one map Grid per 10 s of mission, and the last at the end
+# the mapper's ?grid cap (MapperSettings.max_grid_cells; a test holds them equal): not imported from the
+# service, whose import (zenoh, the store) would double a short conversion's time
 MAPPER_MAX_GRID_CELLS = 16_384
 
 _GREEN = Color(r=0.25, g=0.85, b=0.25, a=0.9)
@@ -564,7 +568,7 @@ class FoxgloveWriter:
         self.count = 0  # input messages written
         self._last_log_ns = 0
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="foxglove-fan")
-        self._fan_pending: tuple[str, Future, int] | None = None
+        self._fans: deque[tuple[str, Future, int]] = deque()
         self._closed = False
 
     # ---- channels ----
@@ -651,17 +655,19 @@ class FoxgloveWriter:
                 self._geoms.clear()
             geom = self._geoms[gkey] = fan_geometry_of(frame, self.fan_size_px)
         # the fan is drawn and PNG-encoded on a worker thread (cv2 releases the GIL there) while this one
-        # goes on with the next messages; it is logged when the next frame comes, or at close
-        self._flush_fan()
-        self._fan_pending = (f"{key}/fan", self._pool.submit(fan_image, frame, geom), log_ns)
+        # goes on with the next messages; logged, in order, once done (this thread waits only when
+        # FAN_QUEUE frames are pending, or at close)
+        self._fans.append((f"{key}/fan", self._pool.submit(fan_image, frame, geom), log_ns))
+        self._flush_fans(len(self._fans) > FAN_QUEUE)
         if frame.tilt_rad is not None and frame.tilt_rad not in self._tilts:
             self._tilts.add(frame.tilt_rad)
             self._log(f"{prefix}/tf_static", "tf_static", sonar_mount_transform(frame.tilt_rad), log_ns)
 
-    def _flush_fan(self) -> None:
-        if self._fan_pending is not None:
-            topic, future, log_ns = self._fan_pending
-            self._fan_pending = None
+    def _flush_fans(self, wait: bool) -> None:
+        """Log the fans that are done, oldest first; with ``wait``, the oldest even if it is not."""
+        while self._fans and (wait or self._fans[0][1].done()):
+            topic, future, log_ns = self._fans.popleft()
+            wait = False
             self._log(topic, "fan", future.result(), log_ns)
 
     def _nav(self, key: str, nav: NavState, log_ns: int) -> None:
@@ -687,8 +693,7 @@ class FoxgloveWriter:
 
     def _emit_grid(self, prefix: str, summary: MapSummary | None, log_ns: int, final: bool = False) -> None:
         """A Grid at a MapSummary once ``GRID_PERIOD_NS`` of mission (scan-line stamps) has passed since
-        the last one, and a last one at the end: the statistic's refresh costs ~40 ms a map here, the
-        mapper's 1 Hz summaries would spend most of the conversion on it."""
+        the last one, and a last one at the end."""
         state = self._map(prefix)
         if summary is not None:
             state.summary = summary
@@ -713,9 +718,10 @@ class FoxgloveWriter:
             return
         self._closed = True
         try:
-            self._flush_fan()
+            while self._fans:
+                self._flush_fans(True)
         except FlsightError as exc:
-            self.report.skip(f"{type(exc).__name__} on the last fan image: {exc}")
+            self.report.skip(f"{type(exc).__name__} on a fan image: {exc}")
         finally:
             self._pool.shutdown()
         for prefix in list(self._maps):
@@ -735,9 +741,16 @@ class FoxgloveWriter:
 
 
 class _MapState:
-    """The height map rebuilt from the recording's scan lines, as the mapper builds it
-    (services/common/heightgrid.HeightGrid with the mapper's default statistic), on the cell size each
-    MapSummary states; answered as the mapper answers ``?grid`` (coarsened to its max_grid_cells)."""
+    """The height map rebuilt from the recording's scan lines on the cell size each MapSummary states,
+    coarsened as the mapper answers ``?grid`` (its max_grid_cells): per cell the **highest point** any
+    scan line put there (services/common/heightgrid.HeightGrid with ``min_support=1``, radius 0).
+
+    Not the mapper's confirmed top (3 scan lines agreeing within 3 cm): that statistic's refresh costs
+    ~0.27 s for the 13,000 cells of the wave basin, against 0.01 s for the maximum, and would by itself
+    hold a 37 s recording's conversion under the 50x real time floor. The two differ where one line saw
+    something the others did not (697 of 13,667 cells of the basin are unconfirmed): the triggers
+    (``trigger/event/scene``) and ``flsight map export`` of the mapper's database show the confirmed
+    map."""
 
     def __init__(self) -> None:
         self.lines: list[tuple[np.ndarray, np.ndarray, int]] = []
@@ -767,7 +780,7 @@ class _MapState:
             return None
         cell = float(summary.cell_size_m)
         if self.grid_obj is None or cell != self.cell:
-            self.grid_obj = HeightGrid(cell, keep_points=False, upper_tolerance_m=MAPPER_UPPER_TOLERANCE_M)
+            self.grid_obj = HeightGrid(cell, min_support=1, support_radius_cells=0, keep=1, keep_points=False)
             self.cell = cell
             for item in self.lines:
                 self.grid_obj.add(*item)

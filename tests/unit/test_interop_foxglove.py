@@ -327,12 +327,37 @@ def test_a_map_grid_is_a_foxglove_grid_north_along_x():
     assert cells[2, 1] == np.float32(0.6) and cells[0, 1] == np.float32(0.4) and np.isnan(cells[2, 0])
 
 
-def test_the_map_statistic_is_the_mappers_default():
+def test_the_grid_cap_is_the_mappers_default():
     from services.seafloor_mapper.service import MapperSettings
 
-    f = MapperSettings.model_fields
-    assert fx.MAPPER_UPPER_TOLERANCE_M == f["grid_upper_tolerance_m"].default
-    assert fx.MAPPER_MAX_GRID_CELLS == f["max_grid_cells"].default
+    assert fx.MAPPER_MAX_GRID_CELLS == MapperSettings.model_fields["max_grid_cells"].default
+
+
+def test_the_map_grid_is_the_highest_point_of_each_cell():
+    from schemas.mapping import MapSummary
+
+    state = fx._MapState()
+
+    def line(seq, pts, heights):
+        pts = np.asarray(pts, float)
+        return ScanLine.build(
+            STAMP + seq, seq, "t", ping_seq=seq, beams=np.arange(len(pts), dtype=np.int32),
+            rows=np.zeros(len(pts)), points_ned_m=pts, points_body_m=pts,
+            heights_m=np.asarray(heights, float), detection_possible=True,
+        )  # fmt: skip
+
+    # cell 0.5 m: (0.1, 0.1) and (0.2, 0.3) share cell (0, 0); (1.2, 0.1) is cell (2, 0)
+    state.add(line(0, [[0.1, 0.1, 5.0], [1.2, 0.1, 5.0]], [0.2, 0.7]))
+    state.add(line(1, [[0.2, 0.3, 5.0]], [0.5]))
+    summary = MapSummary.build(
+        STAMP, 0, "t", points=3, cells=2, frames=2, rejected_frames=0, cell_size_m=0.5,
+        extent_ned_m=np.array([0.0, 1.5, 0.0, 0.5]),
+    )  # fmt: skip
+    grid = state.grid(summary)
+    assert grid.cell_size_m == 0.5 and list(grid.extent_ned_m) == [0.0, 1.5, 0.0, 0.5]
+    h = grid.heights_m
+    assert h.shape == (3, 1) and h[0, 0] == np.float32(0.5) and h[2, 0] == np.float32(0.7)
+    assert np.isnan(h[1, 0]) and grid.counts[0, 0] == 2
 
 
 # ---- JSON --------------------------------------------------------------------------------------
