@@ -80,6 +80,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from scipy.spatial.transform import Rotation
 
 from schemas.base import ID_MAX_LEN, Header, Message
 from schemas.codec import decode_any
@@ -90,7 +91,7 @@ from schemas.nav import DvlVelocity, NavState
 from schemas.sonar import SonarFrame
 from schemas.tracking import Tracks
 from schemas.trigger import InspectionTrigger
-from services.common.geometry import SonarMount, euler_zyx, rotation_zyx
+from services.common.geometry import R_ENU_NED, SonarMount, euler_zyx, quaternion_xyzw, rotation_zyx
 from services.sensor_bridge.recording import read_recording, recording_metadata
 
 from .report import ConvertReport
@@ -146,7 +147,7 @@ FIELDS_SUFFIX = "/flsight_fields"
 FIELDS_KEY = "flsight"  # the KeyValue of a fields DiagnosticStatus that holds them, as a JSON object
 
 # NED -> ENU and FRD -> FLU: fixed axis swaps, symmetric, each its own inverse (module docstring)
-T_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+T_ENU_NED = R_ENU_NED  # geometry's: (n, e, d) -> (e, n, -d)
 S_FLU_FRD = np.diag([1.0, -1.0, -1.0])
 # flsight's sonar frame (x boresight, y starboard, z down) from ProjectedSonarImage's (X up, Y starboard,
 # Z forward): a vector (a, b, c) there is a·up + b·starboard + c·forward = (c, b, -a) in flsight's
@@ -240,42 +241,17 @@ def _point(ts: Any, v: Iterable[float]) -> Any:
     return ts.types["geometry_msgs/msg/Point"](x=x, y=y, z=z)
 
 
-def _quaternion(ts: Any, R: np.ndarray) -> Any:
-    """geometry_msgs/Quaternion (x, y, z, w; w >= 0) of a rotation matrix, by Shepperd's method: from the
-    largest of 1 + trace and the diagonal's 1 + 2·R_ii - trace, so no division by a small number."""
-    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
-    tr = a + e + i
-    k = max(tr, a, e, i)
-    if k == tr:
-        w = 0.5 * math.sqrt(1.0 + tr)
-        x, y, z = (h - f) / (4 * w), (c - g) / (4 * w), (d - b) / (4 * w)
-    elif k == a:
-        x = 0.5 * math.sqrt(1.0 + 2 * a - tr)
-        w, y, z = (h - f) / (4 * x), (b + d) / (4 * x), (c + g) / (4 * x)
-    elif k == e:
-        y = 0.5 * math.sqrt(1.0 + 2 * e - tr)
-        w, x, z = (c - g) / (4 * y), (b + d) / (4 * y), (f + h) / (4 * y)
-    else:
-        z = 0.5 * math.sqrt(1.0 + 2 * i - tr)
-        w, x, y = (d - b) / (4 * z), (c + g) / (4 * z), (f + h) / (4 * z)
-    if w < 0:
-        w, x, y, z = -w, -x, -y, -z
+def _quaternion(ts: Any, R: Any) -> Any:
+    """geometry_msgs/Quaternion of a rotation matrix (geometry.quaternion_xyzw: Hamilton, w >= 0)."""
+    x, y, z, w = quaternion_xyzw(R).tolist()
     return ts.types["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
 
 
 def _matrix(q: Any) -> np.ndarray:
-    """Rotation matrix of a geometry_msgs/Quaternion (normalised first: float noise of a foreign writer)."""
-    n = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
-    if not n > 0:
+    """Rotation matrix of a geometry_msgs/Quaternion (scipy normalises it: a foreign writer's float noise)."""
+    if not (math.isfinite(q.x + q.y + q.z + q.w) and q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w > 0):
         raise Ros2MappingError(ODOMETRY, "pose.pose.orientation", "zero or non-finite quaternion")
-    x, y, z, w = q.x / n, q.y / n, q.z / n, q.w / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
 
 
 def _flsight_header(
@@ -531,15 +507,19 @@ def _rotation_zyx(msg: NavState) -> np.ndarray:
     return rotation_zyx(msg.roll_rad, msg.pitch_rad, msg.yaw_rad)
 
 
-def nav_state_to_tf(msg: NavState, ts: Any, *, vehicle: str = "") -> Any:
-    """TFMessage ``v/map → v/base_link`` of a navigation state (the Odometry's pose)."""
+def nav_state_to_tf(msg: NavState, ts: Any, *, vehicle: str = "", odom: Any = None) -> Any:
+    """TFMessage ``v/map → v/base_link`` of a navigation state: the Odometry's pose (``odom``, that of
+    :func:`nav_state_to_ros` for ``msg``, if the caller has it: its orientation is not computed again)."""
     t = ts.types
-    R = rotation_enu_flu(_rotation_zyx(msg))
+    if odom is None:
+        odom = nav_state_to_ros(msg, ts, vehicle=vehicle)
+    pose = odom.pose.pose
     tf = t["geometry_msgs/msg/TransformStamped"](
-        header=_header(ts, msg.header.stamp_ns, ros_frame(vehicle, "world"), TF_MESSAGE),
-        child_frame_id=ros_frame(vehicle, "body"),
+        header=odom.header,
+        child_frame_id=odom.child_frame_id,
         transform=t["geometry_msgs/msg/Transform"](
-            translation=_vec3(ts, T_ENU_NED @ msg.position_ned_m), rotation=_quaternion(ts, R)
+            translation=_vec3(ts, (pose.position.x, pose.position.y, pose.position.z)),
+            rotation=pose.orientation,
         ),
     )
     return t[TF_MESSAGE](transforms=[tf])
@@ -655,6 +635,23 @@ def _no_mesh(ts: Any) -> Any:
     return ts.types["visualization_msgs/msg/MeshFile"](filename="", data=np.empty(0, np.uint8))
 
 
+# constant parts of markers, one object each (rosbags' serialisation only reads them)
+@lru_cache(maxsize=1)
+def _identity(ts: Any) -> Any:
+    return ts.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)
+
+
+@lru_cache(maxsize=1)
+def _forever(ts: Any) -> Any:
+    return ts.types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0)  # lifetime 0: until replaced
+
+
+@lru_cache(maxsize=16)
+def _color(ts: Any, rgba: tuple[float, float, float, float]) -> Any:
+    r, g, b, a = (float(c) for c in rgba)
+    return ts.types["std_msgs/msg/ColorRGBA"](r=r, g=g, b=b, a=a)
+
+
 def _marker(ts: Any, header: Any, ns: str, mid: int, mtype: int, pos: Any, scale: Any, rgba: Any, text=""):
     t = ts.types
     return t["visualization_msgs/msg/Marker"](
@@ -663,13 +660,10 @@ def _marker(ts: Any, header: Any, ns: str, mid: int, mtype: int, pos: Any, scale
         id=mid,
         type=mtype,
         action=0,  # ADD
-        pose=t["geometry_msgs/msg/Pose"](
-            position=_point(ts, pos),
-            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
-        ),
+        pose=t["geometry_msgs/msg/Pose"](position=_point(ts, pos), orientation=_identity(ts)),
         scale=_vec3(ts, scale),
-        color=t["std_msgs/msg/ColorRGBA"](**dict(zip("rgba", map(float, rgba), strict=True))),
-        lifetime=t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0),
+        color=_color(ts, rgba),
+        lifetime=_forever(ts),
         frame_locked=False,
         points=[],
         colors=[],
@@ -943,7 +937,7 @@ def convert(
                 rec.publish_time_ns,
             )
             if isinstance(msg, NavState):
-                put("/tf", TF_MESSAGE, nav_state_to_tf(msg, ts, vehicle=vehicle), rec.publish_time_ns)
+                put("/tf", TF_MESSAGE, nav_state_to_tf(msg, ts, odom=rosmsg), rec.publish_time_ns)
     finally:
         writer.close()
         if progress is not None:
