@@ -202,3 +202,39 @@ def test_record_profiles(tmp_path):
     assert isinstance(open_recorder(tmp_path / "b.mcap", None, "flsight"), McapRecorder)
     with pytest.raises(ConfigError, match="unknown recording profile 'ros'"):
         open_recorder(tmp_path / "c.mcap", None, "ros")
+
+
+def test_record_profile_foxglove_writes_what_crosses_the_bus(tmp_path):
+    """BusRecorder with profile foxglove on a real Zenoh session (a router on loopback): the messages
+    published on the bus come out as Foxglove channels."""
+    import time
+
+    from schemas.keys import Keys
+    from services.common.config import ZenohSettings
+    from services.common.session import open_session
+    from services.sensor_bridge.recorder import BusRecorder
+    from tests.integration.conftest import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_session(ZenohSettings(mode="router", listen=[endpoint]))
+    try:
+        rec = BusRecorder(router, Keys("auv3"), tmp_path / "live.mcap", {"vehicle_id": "auv3"}, "foxglove")
+        tracks = Tracks.build(STAMP, 0, "t", ping_seq=0, tracks=[_track(1, True)])
+        nav = nav_state(lat=43.0, lon=5.0)
+        pub_nav = router.declare_publisher("flsight/auv3/nav/state")
+        pub_trk = router.declare_publisher("flsight/auv3/tracker/tracks")
+        for _ in range(2):
+            pub_nav.put(encode(nav), encoding=encoding_of(NavState))
+            pub_trk.put(encode(tracks), encoding=encoding_of(Tracks))
+        while rec.count < 4:  # until the recorder's thread has written all four (pytest-timeout bounds it)
+            time.sleep(0.01)
+        rec.close()
+    finally:
+        router.close()
+    summary, out = decoded_messages(tmp_path / "live.mcap")
+    schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert schemas["flsight/auv3/nav/state/tf"] == "foxglove.FrameTransform"
+    assert schemas["flsight/auv3/nav/state/fix"] == "foxglove.LocationFix"
+    assert schemas["flsight/auv3/tracker/tracks/scene"] == "foxglove.SceneUpdate"
+    _, _, fix = out["flsight/auv3/nav/state/fix"][0]
+    assert (fix.latitude, fix.longitude) == (43.0, 5.0)
