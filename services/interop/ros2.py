@@ -63,6 +63,21 @@ array as its own dtype (u1 → DTYPE_UINT8, u2 → DTYPE_UINT16, f4 → DTYPE_FL
 range and beams fastest (the message's row-major layout). ProjectedSonarImage has no field for the sample
 scale: it is declared in the fields (``scale``: ``"linear"``, ``"log_db"`` with ``db_range`` the
 full-scale span in dB, or ``"vendor"``), and an inbound image without them takes the source's setting.
+
+**Playing it.** ``ros2 bag play OUT`` (Iron, Jazzy; the MCAP storage plugin and marine_acoustic_msgs
+installed, ``--clock`` for the mission's time). The metadata is rosbag2 format 8, newer than Humble's
+own; on Humble play the file itself, ``ros2 bag play OUT/OUT.mcap`` (rosbag2 0.15.3 and later detect
+the storage from it; the MCAP carries the ``ros2`` profile, ``ros2msg`` schemas and each channel's
+``offered_qos_profiles`` as rosbag2 writes them). Not tried here against a ROS installation: the tests
+read the bag with rosbags' Reader and AnyReader (types from the bag's own definitions) and the ``mcap``
+library.
+
+**Speed** (issue 20's floor: 50x real time). The wave-basin demo recording (3918 messages, 37.3 s of
+mission) converts in 0.62 s of CPU, 60x, best of 7 in one process on the shared 2-core development VM
+(load 5-7; wall 0.79 s, 48x, with the other engineers' jobs on the cores). A fresh interpreter adds
+about 0.3 s once: rosbags' Humble typestore module (0.2-0.37 s to import) and its generated serialisers.
+Where the time goes (CPU, measured stage by stage): rosbags' CDR serialisation ~25 %, reading and
+decoding the recording ~20 %, the mappings ~20 %, rosbags' MCAP writer ~20 %, the fields' JSON ~13 %.
 """
 
 from __future__ import annotations
