@@ -29,6 +29,8 @@ each of the above           ``<its topic>/flsight_fields``     ``diagnostic_msgs
 =======================  ====================================  =========================================
 
 Every other flsight topic is counted in the report's ``skipped`` (reason ``no ROS 2 mapping: <topic>``).
+The height grid (MapGrid, the mapper's ``?grid`` reply, which recordings do not hold) maps to a
+PointCloud2 with :func:`map_grid_to_ros`, for the live bridge.
 
 **The fields a ROS type has no place for** travel beside it, on ``<topic>/flsight_fields``: a
 DiagnosticArray with the same header stamp and one DiagnosticStatus named ``<schema>/<version>``, whose
@@ -101,7 +103,7 @@ from schemas.base import ID_MAX_LEN, Header, Message
 from schemas.codec import decode_any
 from schemas.errors import ConfigError, DecodeError, FlsightError
 from schemas.keys import vehicle_of_key
-from schemas.mapping import ScanLine
+from schemas.mapping import MapGrid, ScanLine
 from schemas.nav import DvlVelocity, NavState
 from schemas.sonar import SonarFrame
 from schemas.tracking import Tracks
@@ -127,6 +129,7 @@ __all__ = [
     "nav_state_to_tf",
     "ros_to_nav_state",
     "scanline_to_ros",
+    "map_grid_to_ros",
     "tracks_to_ros",
     "ros_to_tracks",
     "trigger_to_ros",
@@ -619,6 +622,41 @@ def scanline_to_ros(msg: ScanLine, ts: Any, *, vehicle: str = "") -> Any:
         is_bigendian=False,
         point_step=_CLOUD_DTYPE.itemsize,
         row_step=_CLOUD_DTYPE.itemsize * n,
+        data=cloud.view(np.uint8).reshape(-1),
+        is_dense=True,
+    )
+
+
+_GRID_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("height", "<f4"), ("count", "<i4")])
+
+
+def map_grid_to_ros(msg: MapGrid, ts: Any, *, vehicle: str = "") -> Any:
+    """PointCloud2 in ``v/map`` of the height grid (the mapper's ``?grid`` reply; not in recordings): a
+    point per cell with data at its centre, x = east ``e_min + (c + 0.5)·cell``, y = north ``n_min +
+    (r + 0.5)·cell`` (services/common/heightgrid.py), z = height above the local seafloor: a height map
+    that rviz colours by z, not an ENU altitude. Fields x, y, z, height (float32), count (int32)."""
+    t = ts.types
+    pf = t["sensor_msgs/msg/PointField"]
+    rows, cols = np.nonzero(np.isfinite(msg.heights_m))
+    cell = msg.cell_size_m
+    n0, e0 = float(msg.extent_ned_m[0]), float(msg.extent_ned_m[2])
+    cloud = np.empty(rows.size, _GRID_DTYPE)
+    cloud["x"] = e0 + (cols + 0.5) * cell
+    cloud["y"] = n0 + (rows + 0.5) * cell
+    cloud["z"] = cloud["height"] = msg.heights_m[rows, cols]
+    cloud["count"] = msg.counts[rows, cols]
+    fields = [
+        pf(name=name, offset=_GRID_DTYPE.fields[name][1], datatype=5 if name == "count" else 7, count=1)
+        for name in _GRID_DTYPE.names
+    ]  # PointField.FLOAT32 = 7, INT32 = 5
+    return t[POINT_CLOUD2](
+        header=_header(ts, msg.header.stamp_ns, ros_frame(vehicle, "world"), POINT_CLOUD2),
+        height=1,
+        width=int(rows.size),
+        fields=fields,
+        is_bigendian=False,
+        point_step=_GRID_DTYPE.itemsize,
+        row_step=_GRID_DTYPE.itemsize * int(rows.size),
         data=cloud.view(np.uint8).reshape(-1),
         is_dense=True,
     )

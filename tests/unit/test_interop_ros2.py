@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from schemas.mapping import ScanLine
+from schemas.mapping import MapGrid, ScanLine
 from schemas.nav import DvlVelocity, NavState
 from schemas.sonar import SonarFrame
 from schemas.tracking import Track, Tracks
@@ -442,6 +442,27 @@ def janus_dvl() -> DvlVelocity:
         sound_speed_mps=1500.0,
         roll_rad=0.01,
     )
+
+
+def test_map_grid_point_cloud_at_cell_centres(ts):
+    heights = np.full((3, 4), np.nan, np.float32)
+    heights[0, 1], heights[2, 3] = 0.25, 0.5  # row 0 is the southern edge
+    counts = np.zeros((3, 4), np.int32)
+    counts[0, 1], counts[2, 3] = 4, 9
+    grid = MapGrid.build(
+        STAMP,
+        cell_size_m=0.5,
+        extent_ned_m=np.array([10.0, 11.5, -2.0, 0.0]),
+        heights_m=heights,
+        counts=counts,
+    )
+    pc = cdr(ts, ros2.map_grid_to_ros(grid, ts, vehicle="auv1"), ros2.POINT_CLOUD2)
+    assert pc.header.frame_id == "auv1/map" and pc.width == 2
+    pts = np.asarray(pc.data, np.uint8).reshape(2, pc.point_step)
+    xyz = pts[:, :12].copy().view("<f4")
+    # cell (0, 1): north 10 + 0.25, east -2 + 0.75; cell (2, 3): north 11.25, east -0.25
+    np.testing.assert_array_equal(xyz, np.float32([[-1.25, 10.25, 0.25], [-0.25, 11.25, 0.5]]))
+    assert pts[:, 16:20].copy().view("<i4").ravel().tolist() == [4, 9]
 
 
 def test_dvl_message_janus_altitude(ts):
