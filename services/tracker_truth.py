@@ -14,7 +14,7 @@ per-ping pipeline again, outside the stack, on the same inputs: the frames the s
 (every ping on its own, byte for byte the same, ``Simulation.ping``) and the navigation states the
 live run published; the same steps as ``TrackerService._track`` (detector, measurements from its
 tiles, the effective-region margin, one :class:`~.obstacle_tracker.tracking.Scan` stepped through
-both trackers), without flows or publishing. The demo checks that this replay reproduces the live
+both trackers), without flows, alerts or publishing. The demo checks that this replay reproduces the live
 tracker's own figures (confirmed tracks, updates per model; ``replay.matches_live``). A prediction is
 read from each :class:`~.obstacle_tracker.track_types.TrackerStep`: for a confirmed track updated at
 the ping, its ``PredictionError``'s ``predicted_range_m/azimuth_rad``; for one that took a miss, its
@@ -455,11 +455,10 @@ def replay_tracker(
             continue
         if mount is None or mount.tilt_rad != tilt:
             mount = SonarMount(tilt_rad=tilt, lever_arm_m=tuple(settings.sonar_lever_arm_m))
+            # without the corridor: alerts only read the tracks (the live baseline has none either), and
+            # they cost the replay a third of its tracking time
             trackers = {
-                models[0]: build_tracker(cfg, mount),
-                models[1]: build_tracker(
-                    cfg.model_copy(update={"model": models[1], "corridor": None}), mount
-                ),
+                m: build_tracker(cfg.model_copy(update={"model": m, "corridor": None}), mount) for m in models
             }
         try:
             amp = to_linear_amplitude(frame.image, frame.scale, frame.db_range)
