@@ -773,6 +773,8 @@ def ros_to_tracks(array: Any, fields: dict[str, Any]) -> Tracks:
         p = m.pose.position
         georef = _flsight_frame(m.header.frame_id, "") == "world"
         tracks.append({**tr, "position_ned_m": T_ENU_NED @ np.array([p.x, p.y, p.z]) if georef else None})
+    if not array.markers:
+        raise Ros2MappingError(MARKER_ARRAY, "markers", "empty: tracks_to_ros writes at least DELETEALL")
     header = _flsight_header(Tracks, array.markers[0].header, fields)
     return _build(Tracks, header, {**fields, "tracks": tracks}, MARKER_ARRAY)
 

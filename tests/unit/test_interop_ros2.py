@@ -348,6 +348,16 @@ def test_tracks_round_trip_through_rosbags_cdr(ts):
                 assert x == y, name
 
 
+def test_no_tracks_round_trip_and_an_empty_array_is_refused(ts):
+    msg = Tracks.build(STAMP, seq=1, source="obstacle_tracker", ping_seq=1, tracks=[])
+    arr = cdr(ts, ros2.tracks_to_ros(msg, ts, vehicle="auv1"), ros2.MARKER_ARRAY)
+    assert [m.action for m in arr.markers] == [3]  # only DELETEALL: rviz clears the last ping's tracks
+    assert ros2.ros_to_tracks(arr, fields_back(ts, msg, Tracks)) == msg
+    arr.markers = []
+    with pytest.raises(Ros2MappingError, match="markers"):
+        ros2.ros_to_tracks(arr, fields_back(ts, msg, Tracks))
+
+
 def test_track_markers_where_rviz_draws_them(ts):
     arr = cdr(ts, ros2.tracks_to_ros(tracks(), ts, vehicle="auv1"), ros2.MARKER_ARRAY)
     assert arr.markers[0].action == 3  # DELETEALL: the array is the whole set of live tracks
