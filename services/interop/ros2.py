@@ -18,14 +18,14 @@ Topics, for a vehicle ``v`` (the second part of the flsight key):
 flsight key              ROS 2 topic                           type
 =======================  ====================================  =========================================
 ``flsight/v/sonar/frame``   ``/flsight/v/sonar/image``         ``marine_acoustic_msgs/ProjectedSonarImage``
-``flsight/v/nav/state``     ``/flsight/v/nav/odometry``        ``nav_msgs/msg/Odometry``
+``flsight/v/nav/state``     ``/flsight/v/nav/odometry``        ``nav_msgs/Odometry``
                             ``/tf``                            ``tf2_msgs/TFMessage`` (v/map → v/base_link)
-(first message of v)        ``/tf_static``                     ``tf2_msgs/msg/TFMessage`` (transient local)
-``flsight/v/nav/dvl``       ``/flsight/v/nav/dvl``             ``marine_acoustic_msgs/msg/Dvl``
-``flsight/v/mapper/scanline`` ``/flsight/v/mapper/scanline``   ``sensor_msgs/msg/PointCloud2`` (ENU)
-``flsight/v/tracker/tracks``  ``/flsight/v/tracker/tracks``    ``visualization_msgs/msg/MarkerArray``
-``flsight/v/trigger/event``   ``/flsight/v/trigger/event``     ``visualization_msgs/msg/MarkerArray``
-each of the above           ``<its topic>/flsight_fields``     ``diagnostic_msgs/msg/DiagnosticArray``
+(first of v, first sonar)   ``/tf_static``                     ``tf2_msgs/TFMessage`` (transient local)
+``flsight/v/nav/dvl``       ``/flsight/v/nav/dvl``             ``marine_acoustic_msgs/Dvl``
+``flsight/v/mapper/scanline`` ``/flsight/v/mapper/scanline``   ``sensor_msgs/PointCloud2`` (ENU)
+``flsight/v/tracker/tracks``  ``/flsight/v/tracker/tracks``    ``visualization_msgs/MarkerArray``
+``flsight/v/trigger/event``   ``/flsight/v/trigger/event``     ``visualization_msgs/MarkerArray``
+each /flsight/... topic     ``<its topic>/flsight_fields``     ``diagnostic_msgs/DiagnosticArray``
 =======================  ====================================  =========================================
 
 Every other flsight topic is counted in the report's ``skipped`` (reason ``no ROS 2 mapping: <topic>``).
@@ -36,10 +36,10 @@ PointCloud2 with :func:`map_grid_to_ros`, for the live bridge.
 DiagnosticArray with the same header stamp and one DiagnosticStatus named ``<schema>/<version>``, whose
 KeyValue ``flsight`` is a JSON object of the remaining flsight fields (floats by ``repr``: exact; NaN as
 ``NaN``) and ``header`` (seq, source, flsight frame id). One JSON text, not a KeyValue per field: a
-third of the cost (the conversion's speed floor). With them the inverse mappings (``ros_to_*``) give back the
-flsight message field for field; without them (a message from a foreign ROS 2 driver) the inverse takes
-what the ROS message has and the caller's defaults. Values that ROS stores as float32 (sonar ranges,
-frequency, sound speed, beam widths) are carried exactly in the fields.
+third of the cost (the conversion's speed floor). With them the inverse mappings (``ros_to_*``) give
+back the flsight message field for field; without them (a message from a foreign ROS 2 driver) the
+inverse takes what the ROS message has and the caller's defaults. Values that ROS stores as float32
+(sonar ranges, frequency, sound speed, beam widths) are carried exactly in the fields.
 
 **Frames (REP-103, REP-105).** flsight's world is NED and its body FRD (DESIGN.md); ROS's are ENU and
 FLU. With the fixed axis swaps ``T`` (NED → ENU: ``(n, e, d) → (e, n, -d)``) and ``S`` (FRD → FLU:
@@ -48,7 +48,7 @@ FLU. With the fixed axis swaps ``T`` (NED → ENU: ``(n, e, d) → (e, n, -d)``)
 * a world point: ``p_enu = T · p_ned``; a body vector (velocity, angular rate): ``v_flu = S · v_frd``;
 * the attitude: ``R_ned_frd`` maps FRD vectors to NED (``Rz(ψ)·Ry(θ)·Rx(φ)``, geometry.rotation_zyx), so
   ``R_enu_flu · v_flu = T · R_ned_frd · v_frd = T · R_ned_frd · S · v_flu``, i.e.
-  ``R_enu_flu = T · R_ned_frd · S`` (``= T · R · Tᵀ`` with the body swap ``S = Sᵀ``). Equivalently
+  ``R_enu_flu = T · R_ned_frd · S⁻¹ = T · R_ned_frd · S`` (``S⁻¹ = Sᵀ = S``). Equivalently
   ``R_enu_flu = Rz(π/2 - ψ) · Ry(-θ) · Rx(φ)``: the ENU yaw is counter-clockwise from east, nose-up pitch
   is a negative rotation about FLU's left axis, roll is unchanged (tests check both constructions agree);
 * covariances: ``T · P · Tᵀ`` and ``S · Σ · Sᵀ`` (exact: permutations and sign flips).
