@@ -93,6 +93,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
@@ -106,7 +107,7 @@ from schemas.keys import vehicle_of_key
 from schemas.mapping import MapGrid, ScanLine
 from schemas.nav import DvlVelocity, NavState
 from schemas.sonar import SonarFrame
-from schemas.tracking import Tracks
+from schemas.tracking import Track, Tracks
 from schemas.trigger import InspectionTrigger
 from services.common.geometry import R_ENU_NED, SonarMount, euler_zyx, quaternion_xyzw, rotation_zyx
 from services.sensor_bridge.recording import read_recording, recording_metadata
@@ -289,51 +290,52 @@ def _flsight_header(
 # --------------------------------------------------------------------------------------------
 
 # per schema: the fields the ROS message carries (pydantic exclude spec); the rest go to the fields
-_CARRIED: dict[str, Any] = {
-    SonarFrame.SCHEMA: {"header": True, "image": True, "azimuths_rad": True},
-    NavState.SCHEMA: {
-        "header": True,
-        "position_ned_m": True,
-        "position_covariance": True,
-        "roll_rad": True,
-        "pitch_rad": True,
-        "yaw_rad": True,
-        "omega_body_radps": True,
-        "velocity_body_mps": True,
-        "velocity_covariance": True,
-    },
-    Tracks.SCHEMA: {"header": True, "tracks": {"__all__": {"position_ned_m"}}},
-    InspectionTrigger.SCHEMA: {
-        "header": True,
-        "trigger_id": True,
-        "position_ned_m": True,
-        "footprint_m": True,
-        "height_m": True,
-    },
-    ScanLine.SCHEMA: {
-        "header": True,
-        "points_ned_m": True,
-        "heights_m": True,
-        "beams": True,
-        "rows": True,
-        "points_body_m": True,
-    },
-    DvlVelocity.SCHEMA: {"header": True, "velocity_mps": True, "velocity_covariance": True},
+# per schema: the fields the ROS message carries; the rest go to the fields. Nested models (a track
+# in Tracks) leave out the fields in _NESTED_CARRIED.
+_CARRIED: dict[str, frozenset[str]] = {
+    SonarFrame.SCHEMA: frozenset({"header", "image", "azimuths_rad"}),
+    NavState.SCHEMA: frozenset(
+        {
+            "header",
+            "position_ned_m",
+            "position_covariance",
+            "roll_rad",
+            "pitch_rad",
+            "yaw_rad",
+            "omega_body_radps",
+            "velocity_body_mps",
+            "velocity_covariance",
+        }
+    ),
+    Tracks.SCHEMA: frozenset({"header"}),
+    InspectionTrigger.SCHEMA: frozenset(
+        {"header", "trigger_id", "position_ned_m", "footprint_m", "height_m"}
+    ),
+    ScanLine.SCHEMA: frozenset({"header", "points_ned_m", "heights_m", "beams", "rows", "points_body_m"}),
+    DvlVelocity.SCHEMA: frozenset({"header", "velocity_mps", "velocity_covariance"}),
 }
+_NESTED_CARRIED: dict[type, frozenset[str]] = {Track: frozenset({"position_ned_m"})}
+_HEADER_ONLY = frozenset({"header"})
 
 
 def _plain(value: Any) -> Any:
-    """JSON of numpy values: arrays as nested lists (NaN stays NaN: Python's json writes and reads it)."""
+    """JSON of what json does not know: numpy arrays as nested lists (NaN stays NaN: Python's json
+    writes and reads it), numpy scalars, nested models as objects of their fields (what
+    ``model_dump`` gives, without pydantic's serialiser: a fifth of the fields' cost)."""
     if isinstance(value, np.ndarray):
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
+    if isinstance(value, BaseModel):
+        skip = _NESTED_CARRIED.get(type(value), frozenset())
+        return {k: v for k, v in vars(value).items() if k not in skip}
     raise TypeError(f"{type(value).__name__} is not JSON")
 
 
 def fields_to_ros(msg: Message, ts: Any, *, vehicle: str = "") -> Any:
     """The DiagnosticArray with ``msg``'s fields that its ROS type does not carry (module docstring)."""
-    rest = msg.model_dump(exclude=_CARRIED.get(msg.SCHEMA, {"header": True}))
+    carried = _CARRIED.get(msg.SCHEMA, _HEADER_ONLY)
+    rest = {k: v for k, v in vars(msg).items() if k not in carried}
     h = msg.header
     rest["header"] = {"seq": h.seq, "source": h.source, "frame_id": h.frame_id}
     kv = ts.types["diagnostic_msgs/msg/KeyValue"]
