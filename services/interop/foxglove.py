@@ -45,6 +45,7 @@ sonar's ping times. Static transforms carry timestamp 0 (valid from the start).
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
@@ -494,8 +495,10 @@ def _json_arrays(node: Any) -> Any:
     return node
 
 
+@functools.lru_cache(maxsize=64)
 def json_schema_of(cls: type[Message]) -> Schema:
-    """A ``jsonschema`` Schema record for the JSON form of a flsight message class."""
+    """A ``jsonschema`` Schema record for the JSON form of a flsight message class (made once per class
+    and process: pydantic's schema generation costs ~5 ms a class)."""
     doc = _json_arrays(cls.model_json_schema(by_alias=True))
     doc["title"] = cls.SCHEMA
     doc["x-flsight-version"] = cls.VERSION
@@ -740,57 +743,90 @@ class FoxgloveWriter:
         self.close()
 
 
+_KEY_BIAS = 1 << 30  # cell indices within +-2^30 cells: a key (i + B) * 2^31 + (j + B) fits an int64
+
+
 class _MapState:
     """The height map rebuilt from the recording's scan lines on the cell size each MapSummary states,
-    coarsened as the mapper answers ``?grid`` (its max_grid_cells): per cell the **highest point** any
-    scan line put there (services/common/heightgrid.HeightGrid with ``min_support=1``, radius 0).
+    laid out and coarsened as the mapper answers ``?grid`` (heightgrid's cells ``i = floor(north / c)``,
+    ``j = floor(east / c)``, :func:`~services.common.heightgrid.coarsen_grid` to max_grid_cells): per cell
+    the **highest point** any scan line put there and the number of points, which is what HeightGrid
+    gives with ``min_support=1`` and radius 0 (a test holds them equal). Kept as sorted cell keys with
+    their maximum and count, merged with the new points at each Grid (numpy, no per-ping Python).
 
     Not the mapper's confirmed top (3 scan lines agreeing within 3 cm): that statistic's refresh costs
-    ~0.27 s for the 13,000 cells of the wave basin, against 0.01 s for the maximum, and would by itself
+    ~0.27 s for the 13,000 cells of the wave basin, against ~0.01 s for the maximum, and would by itself
     hold a 37 s recording's conversion under the 50x real time floor. The two differ where one line saw
     something the others did not (697 of 13,667 cells of the basin are unconfirmed): the triggers
     (``trigger/event/scene``) and ``flsight map export`` of the mapper's database show the confirmed
     map."""
 
     def __init__(self) -> None:
-        self.lines: list[tuple[np.ndarray, np.ndarray, int]] = []
-        self.grid_obj = None
+        self.lines: list[tuple[np.ndarray, np.ndarray]] = []  # (north, east) and heights of every line
+        self.merged = 0  # lines already in the cell table
         self.cell: float | None = None
-        self.dirty = False
+        self.keys = np.empty(0, np.int64)
+        self.top = np.empty(0)
+        self.count = np.empty(0, np.int64)
         self.summary: MapSummary | None = None
         self.last_stamp_ns: int | None = None  # newest scan line's stamp
         self.emitted_ns: int | None = None  # last_stamp_ns when the last Grid went out
+        self.last: MapGrid | None = None
+
+    @property
+    def dirty(self) -> bool:
+        return self.merged < len(self.lines)
 
     def add(self, line: ScanLine) -> None:
         self.last_stamp_ns = line.header.stamp_ns
         if self.emitted_ns is None:  # the first Grid a period after the first line
             self.emitted_ns = line.header.stamp_ns
-        if not line.points_ned_m.shape[0]:
-            return
-        item = (np.asarray(line.points_ned_m, float), np.asarray(line.heights_m, float), int(line.ping_seq))
-        self.lines.append(item)
-        if self.grid_obj is not None:
-            self.grid_obj.add(*item)
-        self.dirty = True
+        if line.points_ned_m.shape[0]:
+            self.lines.append(
+                (np.asarray(line.points_ned_m[:, :2], float), np.asarray(line.heights_m, float))
+            )
+
+    def _merge(self, cell: float) -> None:
+        from ..common.heightgrid import cell_index
+
+        if cell != self.cell:  # a new cell size: every line again
+            self.cell, self.merged = cell, 0
+            self.keys, self.top, self.count = np.empty(0, np.int64), np.empty(0), np.empty(0, np.int64)
+        new = self.lines[self.merged :]
+        self.merged = len(self.lines)
+        ne = np.concatenate([p for p, _ in new])
+        h = np.concatenate([v for _, v in new])
+        i, j = cell_index(ne[:, 0], ne[:, 1], cell)
+        keys = np.concatenate([self.keys, (i + _KEY_BIAS) * (1 << 31) + (j + _KEY_BIAS)])
+        tops = np.concatenate([self.top, h])
+        counts = np.concatenate([self.count, np.ones(h.shape[0], np.int64)])
+        order = np.argsort(keys, kind="stable")
+        keys, tops, counts = keys[order], tops[order], counts[order]
+        starts = np.flatnonzero(np.concatenate([[True], keys[1:] != keys[:-1]]))
+        self.keys = keys[starts]
+        self.top = np.maximum.reduceat(tops, starts)
+        self.count = np.add.reduceat(counts, starts)
 
     def grid(self, summary: MapSummary) -> MapGrid | None:
-        from ..common.heightgrid import HeightGrid, coarsen_grid
+        from ..common.heightgrid import GridImage, coarsen_grid
 
         if not self.lines:
             return None
         cell = float(summary.cell_size_m)
-        if self.grid_obj is None or cell != self.cell:
-            self.grid_obj = HeightGrid(cell, min_support=1, support_radius_cells=0, keep=1, keep_points=False)
-            self.cell = cell
-            for item in self.lines:
-                self.grid_obj.add(*item)
-        elif not self.dirty and self.last is not None:
+        if cell == self.cell and not self.dirty and self.last is not None:
             return self.last
-        image = self.grid_obj.grid()
-        counts = self.grid_obj.grid(field="count").values
-        image, counts = coarsen_grid(image, counts, MAPPER_MAX_GRID_CELLS)
+        self._merge(cell)
+        i = self.keys // (1 << 31) - _KEY_BIAS
+        j = self.keys % (1 << 31) - _KEY_BIAS
+        i0, j0 = int(i.min()), int(j.min())
+        shape = (int(i.max()) - i0 + 1, int(j.max()) - j0 + 1)
+        values = np.full(shape, np.nan)
+        values[i - i0, j - j0] = self.top
+        counts = np.zeros(shape)
+        counts[i - i0, j - j0] = self.count
+        extent = np.array([i0 * cell, (i0 + shape[0]) * cell, j0 * cell, (j0 + shape[1]) * cell])
+        image, counts = coarsen_grid(GridImage(values, extent, cell), counts, MAPPER_MAX_GRID_CELLS)
         values, extent, c = image
-        self.dirty = False
         self.last = MapGrid.build(
             summary.header.stamp_ns,
             0,
@@ -801,8 +837,6 @@ class _MapState:
             counts=np.nan_to_num(np.asarray(counts, float)).astype(np.int32),
         )
         return self.last
-
-    last: MapGrid | None = None
 
 
 # ---- the profile's entry point ----------------------------------------------------------------------

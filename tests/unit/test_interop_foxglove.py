@@ -383,3 +383,36 @@ def test_json_channels_are_strict_json_and_match_their_schema():
     assert ranges["type"] == "array" and ranges["items"]["type"] == ["number", "null"]
     cov = doc["properties"]["velocity_covariance"]
     assert cov["items"]["type"] == "array" and cov["items"]["items"]["type"] == "number"
+
+
+def test_the_map_grid_equals_heightgrids_raw_maximum():
+    """Random scan lines, merged in three goes: the same grid, extent and counts as HeightGrid with
+    min_support=1 and radius 0 (the per-cell maximum) gives, on a grid it need not coarsen."""
+    from schemas.mapping import MapSummary
+    from services.common.heightgrid import HeightGrid
+
+    rng = np.random.default_rng(7)
+    state = fx._MapState()
+    ref = HeightGrid(0.1, min_support=1, support_radius_cells=0, keep=1, keep_points=False)
+    summary = MapSummary.build(
+        STAMP, 0, "t", points=0, cells=0, frames=0, rejected_frames=0, cell_size_m=0.1,
+        extent_ned_m=np.zeros(4),
+    )  # fmt: skip
+    for seq in range(30):
+        pts = np.column_stack([rng.uniform(-3, 4, 40), rng.uniform(-1, 2, 40), np.full(40, 5.0)])
+        h = rng.uniform(0, 1, 40)
+        state.add(
+            ScanLine.build(
+                STAMP + seq, seq, "t", ping_seq=seq, beams=np.arange(40, dtype=np.int32), rows=np.zeros(40),
+                points_ned_m=pts, points_body_m=pts, heights_m=h, detection_possible=True,
+            )
+        )  # fmt: skip
+        ref.add(pts, h, seq)
+        if seq in (9, 19, 29):
+            grid = state.grid(summary)
+    want = ref.grid()
+    assert np.allclose(grid.extent_ned_m, want.extent) and grid.cell_size_m == 0.1
+    assert np.array_equal(np.isnan(grid.heights_m), np.isnan(want.values))
+    ok = ~np.isnan(want.values)
+    assert np.array_equal(grid.heights_m[ok], want.values[ok].astype(np.float32))
+    assert np.array_equal(grid.counts, np.nan_to_num(ref.grid(field="count").values).astype(np.int32))
