@@ -24,7 +24,8 @@ was tentative when predicted and has no scored prediction.
 **Definitions** (all in the fan plane of the image, ``x = d sin δ``, ``y = d cos δ``, the image's
 ranges: a true range times ``PingTruth.range_scale``):
 
-* *in view*: the ping's truth holds the object's echo in the image (``PingTruth.objects``).
+* *in view*: the ping's truth holds the object's echo in the image (``PingTruth.objects``), however
+  weak (an echo of the vertical beam's tail counts).
 * *on an object*: a confirmed track whose state lies within the object's **gate**: the distance from
   the track to the nearest cell centre of the echo's footprint is at most
   ``resolution_cells × ρ(d)`` with ``ρ(d) = hypot(ε_r, d·β)``, ``ε_r`` the range cell and ``β`` the
@@ -32,10 +33,13 @@ ranges: a true range times ``PingTruth.range_scale``):
   cell by the pulse and over one beam width across). The footprint is the object's (it covers a long
   wreck, not a disc around its centroid). The margin, ``GATE_RESOLUTION_CELLS`` = 3, is for what
   blurs a track off the footprint: the point spread (one cell) and the filter's lag behind its
-  detections. Measured on the realistic survey (DIDSON, 1000 pings) and moored-mine (Reson 8101):
-  every confirmed track near an object lies within 1 ρ of its footprint, and none between 1 and 4 ρ
-  (the next are seafloor texture beside it), so 3 ρ separates the two on both sonars. A track in two
-  gates goes to the nearer footprint.
+  detections. Measured (realistic preset; the distance from each confirmed nav-aided track to the
+  nearest footprint, in ρ, at pings with an object in view): survey (DIDSON) 1039 of 1203 within
+  1 ρ, 13 in 1-3 ρ, none in 3-4 ρ; moored-mine (Reson 8101) 92 of 153 within 1 ρ, none in 1-4 ρ;
+  shipwreck 258 of 580 within 1 ρ, 22 in 1-3 ρ, 15 in 3-4 ρ and a continuum beyond (a wreck's
+  strong echo spreads past its footprint by range blur and beam leakage, which the truth's cells
+  leave out). 3 ρ keeps the point spread and parts the compact objects' tracks from the seafloor
+  texture beside them. A track in two gates goes to the nearer footprint.
 * *tracked ping* of an object: in view, with at least one confirmed track of the published model on
   it. ``track_ids``: every confirmed track of the published model on it at some ping.
 * *false track*: a confirmed track on an object on fewer than half of the pings it was confirmed
