@@ -291,12 +291,13 @@ def enu_transform() -> FrameTransform:
     )
 
 
-def sonar_mount_transform(tilt_rad: float) -> FrameTransform:
+def sonar_mount_transform(tilt_rad: float, stamp_ns: int = 0) -> FrameTransform:
     """``body_frd`` -> ``sonar``: the mount rotation of a sonar tilted down by ``tilt_rad``
-    (geometry.SonarMount: ``R_body_sonar = Ry(-tilt)``); zero lever arm (a recording does not carry it)."""
+    (geometry.SonarMount: ``R_body_sonar = Ry(-tilt)``); zero lever arm (a recording does not carry it).
+    Timestamp 0 (from the start) unless ``stamp_ns`` says from when."""
     mount = SonarMount(tilt_rad=float(tilt_rad))
     return FrameTransform(
-        timestamp=Timestamp(0, 0),
+        timestamp=_ts(stamp_ns),
         parent_frame_id=FRAME_BODY,
         child_frame_id=FRAME_SONAR,
         translation=_vec(mount.lever_arm),
@@ -550,8 +551,9 @@ class FoxgloveWriter:
         self.report = report or ConvertReport(profile="foxglove", output=str(self.path))
         self.fan_size_px = int(fan_size_px)
         self._ctx = Context()
-        # LZ4 chunks: 4x faster to write than zstd here, and Foxglove reads both; compression_threads=0:
-        # on this thread (no thread per core on a vehicle)
+        # LZ4 chunks: cheaper to write than the SDK's default zstd (the images are most of the bytes, and
+        # the fans are PNG already), and Foxglove reads both; compression_threads=0: on this thread (no
+        # thread per core on a vehicle)
         options = MCAPWriteOptions(compression=MCAPCompression.Lz4, compression_threads=0)
         self._writer = open_mcap(self.path, allow_overwrite=True, context=self._ctx, writer_options=options)
         meta = {
@@ -562,7 +564,7 @@ class FoxgloveWriter:
         self._writer.write_metadata("flsight", meta)
         self._channels: dict[str, Any] = {}
         self._geoms: dict[tuple, FanGeometry] = {}
-        self._tilts: set[float] = set()
+        self._tilts: dict[str, float] = {}
         self._static_prefixes: set[str] = set()
         self._path: dict[str, list[Pose]] = {}
         self._path_last: dict[str, int] = {}
@@ -662,9 +664,13 @@ class FoxgloveWriter:
         # FAN_QUEUE frames are pending, or at close)
         self._fans.append((f"{key}/fan", self._pool.submit(fan_image, frame, geom), log_ns))
         self._flush_fans(len(self._fans) > FAN_QUEUE)
-        if frame.tilt_rad is not None and frame.tilt_rad not in self._tilts:
-            self._tilts.add(frame.tilt_rad)
-            self._log(f"{prefix}/tf_static", "tf_static", sonar_mount_transform(frame.tilt_rad), log_ns)
+        if frame.tilt_rad is not None and self._tilts.get(prefix) != frame.tilt_rad:
+            # the first tilt holds from the start (timestamp 0), a change from the frame that has it
+            stamp = 0 if prefix not in self._tilts else frame.header.stamp_ns
+            self._tilts[prefix] = frame.tilt_rad
+            self._log(
+                f"{prefix}/tf_static", "tf_static", sonar_mount_transform(frame.tilt_rad, stamp), log_ns
+            )
 
     def _flush_fans(self, wait: bool) -> None:
         """Log the fans that are done, oldest first; with ``wait``, the oldest even if it is not."""
