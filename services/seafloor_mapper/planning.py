@@ -448,6 +448,14 @@ def footprint_cell_size(
     ``r_emin`` = 25.3 m, range term 0.046 m, across 25.3 · 0.0269 = 0.68 m, along 3 · 0.4 / 3 = 0.4 m:
     **0.68 m** (0.96 m at 13.7 m on the shipwreck pass, 1.07 m at 40 m range): on a 5 cm grid each
     beam's track is a line of cells 0.4 m apart that no three scan lines ever share.
+
+    Why the centre beam's spacing. The outer beams of a tilted fan meet the floor farther out, so their
+    points lie wider apart (moored-mine: 0.78 m at +-30 deg against 0.68 m at the centre, 0.82 m with
+    the vehicle's roll). A cell that wide puts a beam's track through every column of the swath
+    (measured on the realistic moored-mine pass: 80 % of the swath's area confirmed, against 64 %), but
+    each spurious confirmed cell is then a larger "object": false triggers 0 -> 1 there and 1 -> 5 on
+    the shipwreck with today's extraction, whose beam-tail artefacts (issue 15 item 1) those cells are.
+    The centre beam's spacing stays until those artefacts are gone.
     """
     for name, v in (
         ("altitude_m", altitude_m),
