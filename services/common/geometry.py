@@ -123,26 +123,30 @@ def euler_zyx(R: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 R_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 
-def quaternion_xyzw(R) -> np.ndarray:
-    """Unit quaternion ``[x, y, z, w]`` (``w >= 0``) of a 3x3 rotation matrix, Hamilton convention as ROS
-    and Foxglove take it (``R v = q v q*``). Shepperd's method: it divides by the largest of the trace
-    and the diagonal terms, so it stays accurate near 180 deg."""
-    m = np.asarray(R, float)
-    t = m[0, 0] + m[1, 1] + m[2, 2]
+def quaternion_xyzw(R) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(x, y, z, w)`` (``w >= 0``) of a rotation matrix: a 3x3 array, or the row-major
+    9-tuple of :func:`rotation_zyx_fast`. Hamilton convention, as ROS and Foxglove take it
+    (``R v = q v q*``). Shepperd's method: it divides by the largest of the trace and the diagonal terms,
+    so it stays accurate near 180 deg. Plain floats throughout (called once a ping)."""
+    if not (isinstance(R, tuple) and len(R) == 9):
+        R = tuple(float(v) for v in np.asarray(R, float).reshape(9))
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = R
+    t = m00 + m11 + m22
     if t > 0.0:
         s = 2.0 * math.sqrt(t + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+        q = ((m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s, 0.25 * s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = (0.25 * s, (m01 + m10) / s, (m02 + m20) / s, (m21 - m12) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m01 + m10) / s, 0.25 * s, (m12 + m21) / s, (m02 - m20) / s)
     else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    return np.array(q) / (-norm if q[3] < 0.0 else norm)
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m02 + m20) / s, (m12 + m21) / s, 0.25 * s, (m10 - m01) / s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    n = -n if q[3] < 0.0 else n
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
 def wrap_angle(angle):

@@ -106,7 +106,7 @@ from schemas.tracking import Alert, Detections, Tracks
 from schemas.trigger import InspectionTrigger
 
 from ..common.fan import FanGeometry
-from ..common.geometry import R_ENU_NED, SonarMount, polar_to_sonar_xyz, quaternion_xyzw, rotation_zyx
+from ..common.geometry import R_ENU_NED, SonarMount, polar_to_sonar_xyz, quaternion_xyzw, rotation_zyx_fast
 from .report import ConvertReport
 
 __all__ = [
@@ -180,7 +180,8 @@ def _ts(stamp_ns: int) -> Timestamp:
 
 
 def _vec(v) -> Vector3:
-    return Vector3(x=float(v[0]), y=float(v[1]), z=float(v[2]))
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
+    return Vector3(x=float(x), y=float(y), z=float(z))
 
 
 def _quat(R) -> Quaternion:
@@ -265,18 +266,22 @@ def fan_image(
     )
 
 
-def frame_transform(nav: NavState) -> FrameTransform:
+def frame_transform(nav: NavState, rotation: Quaternion | None = None) -> FrameTransform:
     """``world_ned`` -> ``body_frd``: translation = the body origin in NED (m), rotation = the quaternion
     of ``R_world_body = Rz(yaw) Ry(pitch) Rx(roll)`` (body vectors to world vectors, as Foxglove's
     parent <- child transform is)."""
-    R = rotation_zyx(nav.roll_rad, nav.pitch_rad, nav.yaw_rad)
     return FrameTransform(
         timestamp=_ts(nav.header.stamp_ns),
         parent_frame_id=FRAME_WORLD,
         child_frame_id=FRAME_BODY,
         translation=_vec(nav.position_ned_m),
-        rotation=_quat(R),
+        rotation=rotation or _nav_rotation(nav),
     )
+
+
+def _nav_rotation(nav: NavState) -> Quaternion:
+    """The quaternion of ``R_world_body`` (geometry.rotation_zyx_fast, the scalar twin of rotation_zyx)."""
+    return _quat(rotation_zyx_fast(nav.roll_rad, nav.pitch_rad, nav.yaw_rad))
 
 
 def enu_transform() -> FrameTransform:
@@ -680,12 +685,13 @@ class FoxgloveWriter:
             self._log(topic, "fan", future.result(), log_ns)
 
     def _nav(self, key: str, nav: NavState, log_ns: int) -> None:
-        self._log(f"{key}/tf", "tf", frame_transform(nav), log_ns)
+        q = _nav_rotation(nav)
+        self._log(f"{key}/tf", "tf", frame_transform(nav, q), log_ns)
         fix = location_fix(nav)
         if fix is not None:
             self._log(f"{key}/fix", "fix", fix, log_ns)
         path = self._path.setdefault(key, [])
-        path.append(_pose(nav.position_ned_m, _quat(rotation_zyx(nav.roll_rad, nav.pitch_rad, nav.yaw_rad))))
+        path.append(_pose(nav.position_ned_m, q))
         if len(path) > PATH_MAX_POSES:
             del path[: len(path) - PATH_MAX_POSES]
         last = self._path_last.get(key)
