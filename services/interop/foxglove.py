@@ -143,7 +143,7 @@ FRAME_ENU = "world_enu"
 # cv2's PNG at zlib level 1, no row filter, RLE (the fan is half zeros), 10 % larger than its defaults and
 # 3x faster
 FAN_SIZE_PX = 320
-FAN_QUEUE = 16  # fan images in flight on the worker before the converter waits for one
+FAN_QUEUE = 64  # fan images in flight on the worker before the converter waits for one (3 MB of 512x96)
 _PNG_PARAMS = [
     cv2.IMWRITE_PNG_COMPRESSION, 1,
     cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
