@@ -240,3 +240,36 @@ def test_a_reson_like_swath_maps_on_its_footprint_cell_where_the_5_cm_grid_has_n
     assert box.any() and np.all(np.abs(c.top_height[box] - 2.0) < 0.03)
     floor = inner & ~((c.north > 2.0) & (c.north < 7.0) & (np.abs(c.east) < 2.5))
     assert np.all(np.abs(c.top_height[floor]) < 0.03)
+
+
+# -- the mapper shell: the first ping waits for the second -----------------------------------------------
+
+
+def test_the_mapper_holds_its_first_ping_then_maps_both_on_the_derived_cell(tmp_path):
+    from services.seafloor_mapper.service import MapperService, MapperSettings
+    from services.sensor_bridge.sim.simulation import Simulation
+    from tests.integration.test_mapper_service import _ping_messages
+
+    sim = Simulation("moored-mine")
+    (f0, n0), (f1, n1) = _ping_messages(sim, 40), _ping_messages(sim, 41)
+    svc = MapperService(
+        MapperSettings(
+            db_path=str(tmp_path / "map.sqlite"), commit_every_lines=10_000, commit_every_s=1e6,
+            elevation_patterns={},
+        )
+    )  # fmt: skip
+    assert svc.open_store()
+    try:
+        svc.map_ping(f0, n0)
+        assert svc.frames == 0 and svc.held is not None and svc.store.map_cell_size() is None
+        svc.map_ping(f1, n1)
+        assert svc.frames == 2 and svc.held is None
+        # by hand from what the mapper was told (lever arm 0): the beams' spacing at r_emin
+        T = sim.profile.tilt_rad + n1.pitch_rad + 0.5 * sim.profile.vertical_width_rad
+        across = n1.altitude_m / math.sin(T) * float(np.median(np.diff(np.sort(sim.profile.azimuths_rad))))
+        assert svc.grid.cell_size_m == pytest.approx(round(across / 0.005) * 0.005)
+        assert svc.store.map_cell_size() == svc.grid.cell_size_m
+        assert svc.health().stats["cell_size_m"] == svc.grid.cell_size_m
+        assert set(svc.store.scanlines("all")[0].tolist()) == {40, 41}
+    finally:
+        svc.store.close()

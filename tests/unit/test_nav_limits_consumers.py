@@ -96,6 +96,7 @@ def _mapper(tmp_path) -> MapperService:
             commit_every_lines=10_000,  # nothing committed, so nothing to publish (no Zenoh here)
             commit_every_s=1e6,
             elevation_patterns={},
+            cell_size_m=0.05,  # a fixed grid: cell_size_m auto holds the first ping for the ping spacing
         )
     )
     assert svc.open_store()
@@ -147,6 +148,7 @@ def test_mapper_limits_are_its_own_settings(tmp_path, basin_pings):
             commit_every_lines=10_000,
             commit_every_s=1e6,
             elevation_patterns={},
+            cell_size_m=0.05,  # a fixed grid: cell_size_m auto holds the first ping for the ping spacing
             max_coast_sigma_m=1.0,
             max_altitude_sigma_m=0.1,
         )
