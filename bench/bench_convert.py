@@ -12,14 +12,18 @@ exit status 0 even when the floor is missed (a result, not a failure). Never use
 
     .venv/bin/python bench/bench_convert.py [--recording FILE] [--repeats 5]
 
-Results (2-core development VM shared by four engineers running test suites and demos, load 5-8
-throughout, 2026-12-21 06:35-06:45; the wave-basin demo recording: 4016 messages, 18.3 MB, 36.8 s of
-sonar pings, 37.3 s of attitude):
-    best of 7 at load 5.7: 1.03 s wall, 1.02 s CPU -> 36x real time, under the 50x floor;
-    best of 9 at load 8: 1.38 s wall, 1.02 s CPU -> 27x; the CLI in a fresh interpreter 2.9-3.8 s.
-    CPU by part (load ~6, parts switched off in turn): the reader and codec 0.27 s, the rest of the
-    main thread 0.29 s, the fan worker 0.45 s (render, levels and PNG; 0.5 ms a ping at load 4), the
-    map Grid 0.01 s. Not measured on a quiet machine: none was to be had in the session.
+Results (2-core development VM shared by four engineers running test suites and demos, load 5-10
+throughout, 2026-12-21 06:35-06:47; the wave-basin demo recording: 4016 messages, 18.3 MB, 36.8 s of
+sonar pings, 37.3 s of attitude; output 30 MB, 5554 messages):
+    best of 7 at load 4.8-6.9: 0.98 s wall, 1.07 s CPU -> 38x real time, under the 50x floor;
+    best of 7 at load 5.7: 1.03 s wall (36x); at load 8-10: 1.38-1.62 s wall (23-27x), CPU 0.94-1.02 s;
+    the CLI in a fresh interpreter 2.3-3.8 s (imports of cv2, pydantic, foxglove and the codec).
+    Read + decode alone (the floor): 0.22-0.32 s wall, 0.15-0.20 s CPU (117-167x).
+    CPU per thread (time.thread_time, load ~6): main thread 0.57-0.65 s (decode 0.18-0.22, JSON 0.06
+    + 0.03 to log, polar images 0.05, track and detection scenes 0.08, the rest reading and dispatch),
+    fan worker 0.33-0.36 s (render, levels, PNG), the map Grid ~0.001 s. The main thread alone fits the
+    0.74 s a 50x floor allows; the wall times above are that plus the CPU this VM did not give: no
+    quiet minute came in the session to measure it unloaded.
 """
 
 from __future__ import annotations
