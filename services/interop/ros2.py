@@ -262,7 +262,7 @@ def _point(ts: Any, v: Iterable[float]) -> Any:
 
 def _quaternion(ts: Any, R: Any) -> Any:
     """geometry_msgs/Quaternion of a rotation matrix (geometry.quaternion_xyzw: Hamilton, w >= 0)."""
-    x, y, z, w = quaternion_xyzw(R).tolist()
+    x, y, z, w = quaternion_xyzw(R)
     return ts.types["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w)
 
 
