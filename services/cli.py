@@ -167,6 +167,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from schemas.keys import Keys
 
     from .common.session import open_session
+    from .interop import open_recorder
     from .sensor_bridge.recorder import BusRecorder
 
     settings = _client_settings(args)
@@ -175,7 +176,8 @@ def _cmd_record(args: argparse.Namespace) -> int:
     try:
         try:
             meta = {"vehicle_id": args.vehicle_id}
-            rec = BusRecorder(session, Keys(args.vehicle_id), args.out, meta, profile=args.profile)
+            writer = open_recorder(args.out, meta, args.profile)
+            rec = BusRecorder(session, Keys(args.vehicle_id), args.out, meta, writer=writer)
         except OSError as exc:  # a folder it cannot write: a bad argument, nothing recorded
             print(f"flsight record: cannot write {args.out}: {exc.strerror or exc}", file=sys.stderr)
             return exit_codes.CONFIG

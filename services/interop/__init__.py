@@ -18,7 +18,16 @@ from schemas.errors import ConfigError
 from ..sensor_bridge.readers.errors import ReaderError, UnknownFormatError
 from .report import ConvertReport
 
-__all__ = ["PROFILES", "ConvertReport", "InputMissingError", "check_input", "convert", "load_profile"]
+__all__ = [
+    "PROFILES",
+    "RECORD_PROFILES",
+    "ConvertReport",
+    "InputMissingError",
+    "check_input",
+    "convert",
+    "load_profile",
+    "open_recorder",
+]
 
 # profile name -> module that implements it
 PROFILES: dict[str, str] = {
@@ -81,3 +90,24 @@ def convert(
     if out_path.exists() and in_path.resolve() == out_path.resolve():
         raise ConfigError(f"output {out_path} is the input: name another file")
     return mod.convert(in_path, out_path, progress)
+
+
+RECORD_PROFILES = ("flsight", "foxglove")
+
+
+def open_recorder(path: str | Path, metadata: dict[str, str] | None = None, profile: str = "flsight"):
+    """A writer with ``write(key, payload, encoding, log_time_ns, publish_time_ns)``, ``count`` and
+    ``close()`` for ``profile`` (``flsight record --profile``; :data:`RECORD_PROFILES`): ``flsight``, the
+    bus payloads as they are (what ``flsight replay`` plays), or ``foxglove``, Foxglove's schemas (what
+    Foxglove opens; not replayable). :class:`ConfigError` for an unknown one or a missing package."""
+    from ..sensor_bridge.recording import McapRecorder
+
+    if profile == "flsight":
+        return McapRecorder(path, metadata)
+    if profile == "foxglove":
+        try:
+            from .foxglove import FoxgloveWriter
+        except ModuleNotFoundError as exc:
+            raise ConfigError(f"record --profile foxglove needs the Python package {exc.name!r}") from None
+        return FoxgloveWriter(path, metadata)
+    raise ConfigError(f"unknown recording profile {profile!r}; known: {', '.join(RECORD_PROFILES)}")

@@ -1,9 +1,11 @@
 """``flsight record``: a client that writes every message on a vehicle's bus to MCAP.
 
 The Zenoh callback only enqueues; one writer thread owns the file (MCAP writing, and the chunk
-compression it does, never runs on Zenoh's threads). Profiles (:data:`RECORD_PROFILES`): ``flsight``
-(the bus payloads as they are, services/sensor_bridge/recording.py: what ``flsight replay`` plays) or
-``foxglove`` (Foxglove's schemas, services/interop/foxglove.py: what Foxglove opens; not replayable).
+compression it does, never runs on Zenoh's threads). It writes through any writer with
+``write(key, payload, encoding, log_time_ns, publish_time_ns)``, ``count`` and ``close()``: the bus
+payloads as they are by default (:class:`~.recording.McapRecorder`, what ``flsight replay`` plays), or
+another profile's writer (``services.interop.open_recorder``: Foxglove's schemas), chosen by the caller so
+that the bridge does not depend on the interop profiles above it.
 """
 
 from __future__ import annotations
@@ -16,29 +18,13 @@ from pathlib import Path
 import zenoh
 
 from schemas.codec import header_of
-from schemas.errors import ConfigError
 from schemas.keys import Keys
 
 from .recording import McapRecorder
 
-__all__ = ["BusRecorder", "RECORD_PROFILES", "open_recorder"]
+__all__ = ["BusRecorder"]
 
 _STOP = object()
-RECORD_PROFILES = ("flsight", "foxglove")
-
-
-def open_recorder(path: str | Path, metadata: dict[str, str] | None = None, profile: str = "flsight"):
-    """A writer with ``write(key, payload, encoding, log_time_ns, publish_time_ns)``, ``count`` and
-    ``close()`` for ``profile``; :class:`ConfigError` for an unknown one or a missing package."""
-    if profile == "flsight":
-        return McapRecorder(path, metadata)
-    if profile == "foxglove":
-        try:
-            from ..interop.foxglove import FoxgloveWriter
-        except ModuleNotFoundError as exc:
-            raise ConfigError(f"record --profile foxglove needs the Python package {exc.name!r}") from None
-        return FoxgloveWriter(path, metadata)
-    raise ConfigError(f"unknown recording profile {profile!r}; known: {', '.join(RECORD_PROFILES)}")
 
 
 class BusRecorder:
@@ -50,9 +36,10 @@ class BusRecorder:
         keys: Keys,
         path: str | Path,
         metadata: dict[str, str] | None = None,
-        profile: str = "flsight",
+        writer=None,
     ) -> None:
-        self.recorder = open_recorder(path, metadata, profile)
+        """``writer``: an open writer for ``path`` (None: a :class:`~.recording.McapRecorder` of it)."""
+        self.recorder = McapRecorder(path, metadata) if writer is None else writer
         self._queue: queue.Queue = queue.Queue()
         self._thread = threading.Thread(target=self._write, name="mcap-writer", daemon=True)
         self._thread.start()

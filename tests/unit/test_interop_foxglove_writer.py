@@ -25,10 +25,9 @@ from schemas.nav import NavState
 from schemas.tracking import Tracks
 from services import exit_codes
 from services.cli import main
-from services.interop import PROFILES, InputMissingError, convert, load_profile
+from services.interop import PROFILES, InputMissingError, convert, load_profile, open_recorder
 from services.interop.foxglove import FoxgloveWriter
 from services.sensor_bridge.readers.errors import UnknownFormatError
-from services.sensor_bridge.recorder import open_recorder
 from services.sensor_bridge.recording import McapRecorder
 from tests.unit.test_interop_foxglove import STAMP, _track, nav_state, sonar_frame
 
@@ -218,7 +217,8 @@ def test_record_profile_foxglove_writes_what_crosses_the_bus(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     router = open_session(ZenohSettings(mode="router", listen=[endpoint]))
     try:
-        rec = BusRecorder(router, Keys("auv3"), tmp_path / "live.mcap", {"vehicle_id": "auv3"}, "foxglove")
+        path, meta = tmp_path / "live.mcap", {"vehicle_id": "auv3"}
+        rec = BusRecorder(router, Keys("auv3"), path, meta, writer=open_recorder(path, meta, "foxglove"))
         tracks = Tracks.build(STAMP, 0, "t", ping_seq=0, tracks=[_track(1, True)])
         nav = nav_state(lat=43.0, lon=5.0)
         pub_nav = router.declare_publisher("flsight/auv3/nav/state")
