@@ -424,23 +424,15 @@ def replay_tracker(
     settings: Any, pings: Iterable[tuple[Any, Any]], replay: Replay | None = None
 ) -> Iterator[tuple[int, dict[str, Any]]]:
     """``(seq, {model: TrackerStep})`` for each ``(SonarFrame, NavState)`` of ``pings``, stepped as
-    ``TrackerService._track`` steps them with ``settings`` (``TrackerSettings``), both models.
+    ``TrackerService._track`` steps them (the same ``obstacle_tracker.pipeline`` functions) with
+    ``settings`` (``TrackerSettings``), both models.
 
     ``replay``: filled with the confirmed ids and scored updates per model. A frame the service refuses
     (vendor scale, no tilt, a typed input error) yields nothing, as the service publishes nothing.
     """
-    from .common.amplitude import to_linear_amplitude
-    from .common.geometry import SonarMount, range_resolution
-    from .obstacle_tracker.detection import detect_targets
-    from .obstacle_tracker.service import _core_view, nav_sigma_of
-    from .obstacle_tracker.tracking import (
-        FieldOfView,
-        Scan,
-        build_tracker,
-        inside_effective_region,
-        measurements_from_detections,
-        nav_from_state,
-    )
+    from .common.geometry import SonarMount
+    from .obstacle_tracker.pipeline import detect_ping, ping_scan
+    from .obstacle_tracker.tracking import build_tracker
 
     rep = replay if replay is not None else Replay()
     cfg = settings.tracker
@@ -465,29 +457,8 @@ def replay_tracker(
                 m: build_tracker(cfg.model_copy(update={"model": m, "corridor": None}), mount) for m in models
             }
         try:
-            amp = to_linear_amplitude(frame.image, frame.scale, frame.db_range)
-            found = detect_targets(amp, frame.range_min_m, frame.range_max_m, frame.azimuths_rad, det_cfg)
-            eps = range_resolution(frame.range_min_m, frame.range_max_m, frame.n_ranges)
-            meas = measurements_from_detections(
-                list(found.detections), eps, frame.azimuths_rad, det_cfg.tile_rows, det_cfg.tile_cols
-            )
-            nav, sigma = nav_from_state(_core_view(state))
-            sigma = nav_sigma_of(state, sigma)
-            if meas and nav is not None:
-                keep = inside_effective_region(
-                    [x.range_m for x in meas],
-                    [x.azimuth_rad for x in meas],
-                    nav,
-                    mount,
-                    frame.tx_beamwidth_rad,
-                    settings.edge_margin_m,
-                )
-                meas = tuple(x for x, k in zip(meas, keep, strict=True) if k)
-            az = frame.azimuths_rad
-            fov = FieldOfView(frame.range_min_m, frame.range_max_m, float(az[0]), float(az[-1]))
-            scan = Scan(
-                frame.header.stamp_ns, meas, nav, sigma, field_of_view=fov, position_ned=state.position_ned_m
-            )
+            _, _, meas = detect_ping(frame, det_cfg)
+            scan = ping_scan(frame, state, meas, mount, settings.edge_margin_m)
             steps = {m: trackers[m].step(scan) for m in models}
         except FlsightError:
             rep.refused_pings += 1

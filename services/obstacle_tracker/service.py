@@ -29,10 +29,8 @@ image-plane fallback, ``pings_nav_fallback``), and the largest velocity σ used.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import OrderedDict
-from types import SimpleNamespace
 
 import numpy as np
 from pydantic import Field
@@ -42,25 +40,17 @@ from schemas.nav import NavState
 from schemas.sonar import SonarFrame
 from schemas.tracking import Alert, Detection, Detections, Flows, FlowVector, Track, Tracks
 
-from ..common.amplitude import to_linear_amplitude
 from ..common.config import ServiceSettings
 from ..common.fan import FanGeometry
-from ..common.geometry import SonarMount, range_resolution
+from ..common.geometry import SonarMount
 from ..common.pingjoin import PingJoiner
 from ..common.service import Fifo, Ring, Service
-from .detection import DetectorConfig, detect_targets
+from .detection import DetectorConfig
 from .flow import predict_polar
 from .observed_flow import CorrelationConfig, compare_flows, fan_displacement_m, observed_flow
+from .pipeline import COASTING_SIGMA_M, detect_ping, ping_scan
 from .track_types import NavUncertainty
-from .tracking import (
-    FieldOfView,
-    Scan,
-    TrackerConfig,
-    build_tracker,
-    inside_effective_region,
-    measurements_from_detections,
-    nav_from_state,
-)
+from .tracking import TrackerConfig, build_tracker
 
 __all__ = ["TrackerSettings", "TrackerService", "main"]
 
@@ -86,49 +76,6 @@ class TrackerSettings(ServiceSettings):
         400, ge=32, description="Width of the fan image the flows are expressed in (px)."
     )
     sonar_ring: int = Field(16, ge=1, description="Capacity of the sonar-frame ring.")
-
-
-POSITION_ONLY_REASONS = frozenset({"position_sigma", "dvl_silent"})
-"""Navigation's invalid reasons that say the *position* is not known well enough (its σ beyond
-max_position_sigma_m; no DVL sample for nav_tolerance_s while the held velocity is still valid): the
-vehicle's motion, which is all the flow uses, is still known, with the σ the state carries."""
-
-COASTING_SIGMA_M = 0.01
-"""A ping counts as tracked on coasting navigation when its ``coast_sigma_m`` exceeds this (m): with
-DVL lock it stays at millimetres (at most 3 mm on every realistic scenario), and a coast passes 1 cm
-after (3·(0.01)²/q)^(1/3) = 2.5 s at navigation's coast_process_noise q = 2e-5 m²/s³."""
-
-
-def flow_usable(m: NavState) -> bool:
-    """True when the state's motion may drive the flow: valid, or invalid for its position alone
-    (:data:`POSITION_ONLY_REASONS`) with a valid velocity."""
-    return bool(m.valid) or (m.invalid_reason in POSITION_ONLY_REASONS and bool(m.velocity_valid))
-
-
-def nav_sigma_of(m: NavState, base: NavUncertainty) -> NavUncertainty:
-    """``base`` (nav_from_state's: velocity σ from the state's covariance) with the state's altitude σ
-    where it is larger: the state's σ down-weights the flow, never sharpens it below the configured
-    floor (the floor also holds what the state does not: the seafloor's roughness under the target)."""
-    alt = m.altitude_sigma_m
-    if alt is None or not math.isfinite(alt) or alt <= base.altitude_sigma_m:
-        return base
-    return dataclasses.replace(base, altitude_sigma_m=float(alt))
-
-
-def _core_view(m: NavState) -> SimpleNamespace:
-    """The bus NavState under the field names of the navigation core, which the tracking core reads;
-    ``valid`` is :func:`flow_usable` (the tracking core reads it as "the motion is known")."""
-    return SimpleNamespace(
-        valid=flow_usable(m),
-        velocity_valid=m.velocity_valid,
-        altitude_m=m.altitude_m,
-        roll=m.roll_rad,
-        pitch=m.pitch_rad,
-        yaw=m.yaw_rad,
-        omega_body=m.omega_body_radps,
-        velocity_body=m.velocity_body_mps,
-        velocity_cov=m.velocity_covariance,
-    )
 
 
 class TrackerService(Service):
@@ -205,14 +152,7 @@ class TrackerService(Service):
     def _detect(self, frame: SonarFrame):
         """``(linear amplitude, detections, their measurements)`` of a frame: the part of a ping that needs
         no navigation."""
-        amp = to_linear_amplitude(frame.image, frame.scale, frame.db_range)
-        cfg = self.settings.detector
-        found = detect_targets(amp, frame.range_min_m, frame.range_max_m, frame.azimuths_rad, cfg)
-        eps = range_resolution(frame.range_min_m, frame.range_max_m, frame.n_ranges)
-        meas = measurements_from_detections(
-            list(found.detections), eps, frame.azimuths_rad, cfg.tile_rows, cfg.tile_cols
-        )
-        return amp, found, meas
+        return detect_ping(frame, self.settings.detector)
 
     def on_nav(self, m: NavState, key: str) -> None:
         if m.ping_seq is not None and (pair := self.join.add_state(m.ping_seq, m)):
@@ -241,24 +181,10 @@ class TrackerService(Service):
         early = self._early.pop(frame.header.seq, None)
         amp, found, meas = early if early is not None else self._detect(frame)
         dets = list(found.detections)
-        nav, sigma = nav_from_state(_core_view(state))
-        sigma = nav_sigma_of(state, sigma)
-        self._count_nav(state, nav, sigma)
-        if meas and nav is not None:
-            keep = inside_effective_region(
-                [x.range_m for x in meas],
-                [x.azimuth_rad for x in meas],
-                nav,
-                mount,
-                frame.tx_beamwidth_rad,
-                self.settings.edge_margin_m,
-            )
-            meas = tuple(x for x, k in zip(meas, keep, strict=True) if k)
+        scan = ping_scan(frame, state, meas, mount, self.settings.edge_margin_m)
+        nav = scan.nav
+        self._count_nav(state, nav, scan.nav_sigma)
         az = frame.azimuths_rad
-        fov = FieldOfView(frame.range_min_m, frame.range_max_m, float(az[0]), float(az[-1]))
-        scan = Scan(
-            frame.header.stamp_ns, meas, nav, sigma, field_of_view=fov, position_ned=state.position_ned_m
-        )
         fan = FanGeometry(
             az, frame.range_min_m, frame.range_max_m, frame.n_ranges, width_px=self.settings.fan_width_px
         )

@@ -17,7 +17,7 @@ from schemas.mapping import ScanLine
 from schemas.nav import NavState
 from services.common.nav_limits import altitude_sigma_unknown, nav_refusal
 from services.detection_trigger.service import TriggerService, TriggerSettings
-from services.obstacle_tracker.service import (
+from services.obstacle_tracker.pipeline import (
     COASTING_SIGMA_M,
     _core_view,
     flow_usable,
