@@ -1033,14 +1033,29 @@ class Navigator:
         (:meth:`require_fix`): every state is invalid with that reason until a position fix re-anchors
         the chain or an operator accepts the origin (:meth:`operator_reset`); None otherwise."""
 
-    def require_fix(self, reason: str = "restart_without_state") -> None:
+    def require_fix(
+        self, reason: str = "restart_without_state", snapshot: NavSnapshot | None = None
+    ) -> None:
         """This navigator restarts a dive it has no usable state of (too old, or its gap too long): it
         integrates from the origin as always, but says so. Every state is invalid (``reason``) until a
         position fix, fused as the position itself (``'reanchored'``, ``events['fix_after_restart']``),
         or :meth:`operator_reset`. Never silently from the origin: the map and the triggers would place
-        everything the restart's distance away."""
+        everything the restart's distance away. ``snapshot``: the dive's stored state, too old to carry
+        on from; its geodetic origin still holds (a frame does not move), so a fix places the vehicle in
+        the frame the dive's map is in, not in a new one under the restart's position."""
         self.unanchored = reason
         self.events["restart_without_state"] += 1
+        if snapshot is not None:
+            self._adopt_stored_origin(snapshot)
+
+    def _adopt_stored_origin(self, snapshot: NavSnapshot) -> None:
+        """The stored state's origin, where none is declared (a declared one wins, counted)."""
+        if snapshot.origin_lat_deg is not None:
+            stored = GeoOrigin(float(snapshot.origin_lat_deg), float(snapshot.origin_lon_deg))
+            if self.origin is None:
+                self.origin, self.origin_source = stored, "resumed"
+            elif stored != self.origin:
+                self.events["resume_origin_differs"] += 1  # the declared one wins; say so
 
     def operator_reset(self) -> None:
         """An operator accepts the origin as the vehicle's position after a restart without state (the
@@ -1900,12 +1915,7 @@ class Navigator:
         if started or self._resume is not None:
             raise RuntimeError("Navigator.resume() must come before the first sample, and once")
         self._resume = snapshot.check()
-        if snapshot.origin_lat_deg is not None:
-            stored = GeoOrigin(float(snapshot.origin_lat_deg), float(snapshot.origin_lon_deg))
-            if self.origin is None:
-                self.origin, self.origin_source = stored, "resumed"
-            elif stored != self.origin:
-                self.events["resume_origin_differs"] += 1  # the declared one wins; say so
+        self._adopt_stored_origin(snapshot)
         self._resume_max_gap_ns = None if max_gap_s is None else int(max_gap_s * 1e9)
 
     def _start_from_resume(self, t: int) -> None:

@@ -216,8 +216,8 @@ class NavigationService(Service):
         self.log.info("%s: %s", s.state_path, decision.message)
         if decision.snapshot is not None:
             self.core.resume(decision.snapshot, max_gap_s=s.resume_max_age_s)
-        elif decision.reason == "too_old":  # this dive was navigated before, and that is lost
-            self.core.require_fix()
+        elif decision.reason == "too_old":  # this dive was navigated before: its position is lost, its
+            self.core.require_fix(snapshot=stored.snapshot)  # frame (the origin) is not
             self.log.warning(
                 "restarted dive %s without a usable state: states are invalid (restart_without_state) "
                 "until a position fix or an operator's reset_navigation",

@@ -234,6 +234,31 @@ def test_a_gap_over_the_limit_starts_from_the_origin_flagged_invalid_until_a_fix
     assert math.sqrt(s.position_cov[0, 0]) == pytest.approx(2.0, abs=0.3)  # the fix's σ, grown 4 s
 
 
+def test_a_restart_without_state_keeps_the_dives_geodetic_origin_so_a_fix_lands_in_its_frame():
+    """The dive's stored state is too old to carry on from, but its origin (the map's frame) still holds:
+    a fix then places the vehicle in that frame, where the dive's map is, not in a new frame under the
+    restart's origin-based position."""
+    from services.common.geodesy import GeoOrigin
+
+    home = GeoOrigin(43.0, 5.0)
+    first = Navigator()
+    lat, lon = home.to_geodetic(0.0, 0.0)
+    first.add_position_fix(0, float(lat), float(lon), 1.0)  # the dive's origin, from its first fix
+    _leg(first, 0.0, 20.0)
+    snap = first.snapshot()
+    assert (snap.origin_lat_deg, snap.origin_lon_deg) == pytest.approx((43.0, 5.0), abs=1e-9)
+    restarted = Navigator()
+    restarted.require_fix(snapshot=snap)
+    assert restarted.origin_source == "resumed" and restarted.origin == first.origin
+    _leg(restarted, 100.0, 105.0)
+    north, east = 80.0, 35.0  # where the vehicle really is in the dive's frame
+    lat, lon = home.to_geodetic(north, east)
+    assert restarted.add_position_fix(105 * NS, float(lat), float(lon), 1.0) == "reanchored"
+    s = restarted.state_at(105 * NS)
+    assert s.valid
+    np.testing.assert_allclose(s.position_ned[:2], [north, east], atol=0.05)
+
+
 def test_an_operator_reset_accepts_the_origin_after_a_restart_without_state():
     nav = Navigator()
     nav.require_fix()
