@@ -212,7 +212,13 @@ def prepare_outputs(services: list[str] | dict[str, Any], out: Path) -> dict[str
         # one state per ping, interpolated: the live stack's extrapolated state first (publish_now) would
         # pair a ping with whichever state its consumers saw first, which the same input need not repeat;
         # its durable state in this run's folder, never the deploy file's (two runs at once: one file)
-        args["navigation"] = ["--cfg", "publish_now:false", "--cfg", f"state_path:{nav_state.resolve()}"]
+        # and a ping waits for the samples after it (the lockstep bridge always sends them) for up to 3 s
+        # of wall time, not the live stack's 0.5 s: under load a starved bridge took longer than that and
+        # the same input gave 2 extrapolated states in one run, 0 in the next (test_demo's
+        # reproducibility). The simulator's navigation runs on past the last ping (NAV_TAIL_S), and a
+        # recording's header navigation is stamped with its frame, so the end of a run waits no longer.
+        args["navigation"] = ["--cfg", "publish_now:false", "--cfg", "hold_max_s:3"]
+        args["navigation"] += ["--cfg", f"state_path:{nav_state.resolve()}"]
     if "seafloor_mapper" in services:
         # one transaction per scan line: each is published as soon as it is durable, which is what the
         # lockstep bridge waits on (the deployed default batches 20 lines or 0.5 s)
