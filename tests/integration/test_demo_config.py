@@ -20,13 +20,16 @@ pytestmark = pytest.mark.integration
 
 def _bad_deploy(tmp_path, unknown_key: bool = True):
     text = DEFAULT_DEPLOY.read_text()
-    text = text.replace("      hold_max_s: 0.5\n", "      hold_max_s: half a second\n")
+    # a navigation setting the demo's lockstep does not set itself (it gives publish_now, hold_max_s and
+    # state_path with --cfg, which would mask the deploy file's)
+    lever = "        dvl_lever_arm_m: [0.0, 0.0, 0.0]\n"
+    text = text.replace(lever, "        dvl_lever_arm_m: half a metre\n")
     if unknown_key:
         text = text.replace(
             "      compiled_kernel: false", "      cell_sise_m: 0.1\n      compiled_kernel: false"
         )
         assert "cell_sise_m" in text
-    assert "half a second" in text
+    assert "half a metre" in text
     path = tmp_path / "vehicle.yaml"
     path.write_text(text)
     return path
@@ -47,7 +50,7 @@ def test_demo_with_a_bad_setting_exits_2_before_starting_anything(tmp_path):
     assert "Traceback" not in text
     assert f"flsight demo: {path}: 2 of 5 service(s) have bad settings; nothing was started" in text
     assert re.search(rf"^navigation: {re.escape(str(path))} \+ --cfg: invalid configuration$", text, re.M)
-    assert re.search(r"^  field hold_max_s: .*\(value 'half a second'\)$", text, re.M), text
+    assert re.search(r"^  field navigator.dvl_lever_arm_m: .*\(value 'half a metre'\)$", text, re.M), text
     assert re.search(r"^seafloor_mapper: .*\n  field cell_sise_m: Extra inputs .*\(value 0\.1\)$", text, re.M)
     # nothing ran: no service log, no map, no summary
     assert not any((out / f).exists() for f in ("services.log", "map.sqlite", "summary.json")), text
@@ -63,5 +66,5 @@ def test_run_demo_checks_the_command_lines_it_gives(tmp_path):
     with pytest.raises(ConfigError) as err:
         run_demo(DemoOptions(scenario="wave-basin", deploy=path, out=tmp_path / "demo", quiet=True))
     msg = str(err.value)
-    assert "1 of 5 service(s) have bad settings" in msg and "field hold_max_s" in msg, msg
+    assert "1 of 5 service(s) have bad settings" in msg and "field navigator.dvl_lever_arm_m" in msg, msg
     assert "sonar_lever_arm_m" not in msg

@@ -99,7 +99,8 @@ def test_a_run_that_fails_is_a_row_not_a_crash(tmp_path, short_scenario, capsys)
     """A deploy file the demo refuses: every run fails before anything starts; each is a row with its
     error, the report lists them, and the evaluation exits non-zero."""
     bad = tmp_path / "vehicle.yaml"
-    bad.write_text(DEFAULT_DEPLOY.read_text().replace("      hold_max_s: 0.5\n", "      hold_max_s: soon\n"))
+    lever = "        dvl_lever_arm_m: [0.0, 0.0, 0.0]\n"
+    bad.write_text(DEFAULT_DEPLOY.read_text().replace(lever, "        dvl_lever_arm_m: somewhere\n"))
     out = tmp_path / "eval"
     argv = ["evaluate", "--scenarios", str(short_scenario), "--seeds", "1-2", "--deploy", str(bad)]
     assert main([*argv, "--jobs", "2", "--out", str(out)]) == 1
@@ -107,7 +108,7 @@ def test_a_run_that_fails_is_a_row_not_a_crash(tmp_path, short_scenario, capsys)
     rows = read_results_csv(out / "results.csv")
     assert [r["seed"] for r in rows] == ["1", "2"]  # the grid's order, whichever finished first
     for r in rows:
-        assert r["completed"] == "False" and "hold_max_s" in r["error"], r
+        assert r["completed"] == "False" and "dvl_lever_arm_m" in r["error"], r
         # no --realism: the scenario's own, realistic by default
         assert r["run_id"] == f"short-basin-realistic-s{r['seed']}"
     report = (out / "report.md").read_text()
