@@ -1203,8 +1203,8 @@ class Navigator:
             self._alt_alt_sigma.clear()
             self._alt_floor_depth.clear()
             self._alt_floor.reset()
-            for h in self._alt_grad["altimeter"]:
-                h.clear()
+            for grad in self._alt_grad["altimeter"]:  # not `h`: that is the reading
+                grad.clear()
         self._accept_stamp("altitude", t)
         self.accepted["altitude"] += 1
         altitude, alt_sigma = h, math.nan

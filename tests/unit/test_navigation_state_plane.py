@@ -88,3 +88,27 @@ def test_the_altimeter_plane_gradient_is_the_floors_slope():
 def test_the_raw_altimeter_has_no_plane():
     _, out, _ = run_altimeter(AltimeterWorld(), 5.0, altimeter_sigma=0.02, altimeter_model="raw")
     assert all(s.seafloor_gradient is None for _, _, s in out)
+
+
+def test_an_altimeter_clock_resync_keeps_the_reading_and_forgets_the_plane():
+    """Found by the services' fuzz suite: a resynchronised altimeter clock cleared the plane's gradient
+    history with a loop variable that shadowed the reading, and the next comparison raised TypeError."""
+    from services.navigation.core import Navigator
+
+    nav = Navigator()
+    t0 = 1_700_000_000 * NS
+    for k in range(40):
+        t = t0 + k * NS // 10
+        nav.add_attitude(t, 0.0, 0.0, 0.0)
+        nav.add_ground_velocity(t, (1.0, 0.0, 0.0), frame="earth")
+        nav.add_depth(t, 10.0)
+        nav.add_altitude(t, 1.6)
+    assert nav.state_at(t).seafloor_gradient is not None
+    # the altimeter's clock jumps back 100 s and stays there: three agreeing stamps are a new clock
+    for k in range(4):
+        t2 = t0 - 100 * NS + k * NS // 10
+        try:
+            nav.add_altitude(t2, 1.55)
+        except Exception as exc:  # the first ones are refused by the stamp policy, typed
+            assert type(exc).__name__ == "NavInputError", exc
+    assert nav.events["clock_resync:altitude"] == 1 and nav.rejections["out_of_order"] == 2, nav.events
