@@ -1219,8 +1219,11 @@ class Navigator:
         floor_depth = self._alt_floor.depth_m if math.isfinite(alt_sigma) else math.nan
         self._alt_floor_depth.append(t, floor_depth)
         self._alt_floor_depth.trim(t - self._history_ns)
-        plane = self._alt_floor.x if math.isfinite(alt_sigma) else None
-        self._push_gradient("altimeter", t, plane)
+        # no slope from the altimeter's plane: one range straight down never sees the slope across the
+        # track (it stays at its prior) and sees the slope along it only through the motion; on the ARIS
+        # pass's flat floor its noise moved the mapper's box tops by +1 cm (seed 3: -0.6, +0.1, +1.0 cm
+        # level, +1.9, +1.0, +1.6 cm on that slope). The DVL's four beams resolve both.
+        self._push_gradient("altimeter", t, None)
 
     def _altimeter_floor(self, t: int, r: float, sigma_r: float) -> tuple[float, float]:
         """``(altitude, σ)`` of an altimeter range ``r`` at ``t`` through its seafloor plane (see

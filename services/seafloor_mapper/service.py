@@ -137,8 +137,8 @@ class MapperSettings(ServiceSettings):
     seafloor: Literal["navigation_plane", "level"] = Field(
         "navigation_plane",
         description="The seafloor an echo's height is measured from: 'navigation_plane', the plane "
-        "navigation tracks under the vehicle (NavState.seafloor_gradient, from the DVL's beams or the "
-        "altimeter's readings along the track; level where the state has none), or 'level', paper "
+        "navigation tracks under the vehicle (NavState.seafloor_gradient, from the DVL's beams; level "
+        "where the state has none: an altimeter's one range gives no slope), or 'level', paper "
         "001's flat floor at the altitude under the vehicle. On a 4 % slope the level floor reads every "
         "object 4 cm high per metre between the vehicle and the echo (issue 15).",
     )

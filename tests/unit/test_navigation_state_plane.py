@@ -75,13 +75,15 @@ def test_the_median_altitude_has_no_plane():
     assert all(s.seafloor_gradient is None and s.altitude_m is not None for _, s in states[5:])
 
 
-def test_the_altimeter_plane_gradient_is_the_floors_slope():
+def test_the_altimeter_plane_publishes_its_depth_but_no_slope():
+    """One range straight down never sees the slope across the track: the altimeter's plane gives the
+    seafloor depth under the vehicle (its altitude) but no gradient, so the mapper measures from a level
+    floor there rather than from a slope it cannot trust (on the ARIS pass's flat floor that slope's
+    noise read the boxes 1 cm high)."""
     world = AltimeterWorld(slope_n=-0.05)
     _, out, _ = run_altimeter(world, 24.0, altimeter_sigma=0.02, depth_sigma=0.01)
     late = [(n, s) for n, _, s in out if n >= 10.0]
-    grads = np.array([s.seafloor_gradient[0] for _, s in late])
-    # one reading a sample under the track: along-track slope only, learnt from 100+ readings
-    assert abs(np.mean(grads) - (-0.05)) < 0.005, np.mean(grads)
+    assert all(s.seafloor_gradient is None and s.altitude_sigma_m is not None for _, s in late)
     assert all(abs(s.seafloor_depth_m - world.floor(n)) < 0.05 for n, s in late)
 
 
@@ -103,7 +105,7 @@ def test_an_altimeter_clock_resync_keeps_the_reading_and_forgets_the_plane():
         nav.add_ground_velocity(t, (1.0, 0.0, 0.0), frame="earth")
         nav.add_depth(t, 10.0)
         nav.add_altitude(t, 1.6)
-    assert nav.state_at(t).seafloor_gradient is not None
+    assert nav.state_at(t).altitude_sigma_m is not None  # the altimeter's plane runs
     # the altimeter's clock jumps back 100 s and stays there: three agreeing stamps are a new clock
     for k in range(4):
         t2 = t0 - 100 * NS + k * NS // 10
