@@ -25,8 +25,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from schemas.codec import parse_encoding
-from schemas.fields import field_order, nested_models
-from schemas.registry import MESSAGES
+from schemas.registry import MESSAGES, schema_document
 
 from .readers.errors import CorruptRecordError
 
@@ -49,25 +48,6 @@ class RecordedMessage:
     encoding: str
     log_time_ns: int
     publish_time_ns: int
-
-
-def schema_document(cls) -> dict:
-    """The JSON Schema a recording stores for ``cls``: pydantic's, plus the field order of the positional
-    msgpack body (``x-flsight-field-order``, on the message and on each nested model's ``$defs`` entry)
-    and the body's layout, the keys :func:`schemas.registry.write_json_schemas` adds."""
-    schema = cls.model_json_schema(by_alias=True)
-    schema["x-flsight-version"] = cls.VERSION
-    schema["x-flsight-encoding"] = f"application/msgpack;{cls.SCHEMA}/{cls.VERSION}"
-    schema["x-flsight-body"] = (
-        "msgpack array of the field values in x-flsight-field-order (nested models likewise, numpy "
-        "arrays as [dtype, shape, offset] into the payload's blob); see schemas/codec.py"
-    )
-    schema["x-flsight-field-order"] = field_order(cls)
-    defs = schema.get("$defs", {})
-    for sub in nested_models(cls)[1:]:
-        if sub.__name__ in defs:
-            defs[sub.__name__]["x-flsight-field-order"] = field_order(sub)
-    return schema
 
 
 class McapRecorder:
