@@ -50,8 +50,10 @@ def test_reson_pings_map_on_their_footprint_cell_kept_in_the_file(bus, start_ser
         h = bus.latest_health(service)
         return None if h is None else h.stats.get(key)
 
-    def settled():
-        return stat("seafloor_mapper", "cell_size_m") and stat("detection_trigger", "lines") == len(messages)
+    def settled():  # each service's own health after the last ping (a mapper health from before the
+        # second ping still shows the grid it started on, min_cell_size_m)
+        n = len(messages)
+        return stat("seafloor_mapper", "frames") == n and stat("detection_trigger", "lines") == n
 
     wait_until(settled, 20, "both services' health after the last line")
     assert stat("seafloor_mapper", "cell_size_m") == pytest.approx(expected.cell_m)
