@@ -6,22 +6,26 @@ squared of the horizontal position, ``ε_k = e_kᵀ P_k⁻¹ e_k`` (2 dof), aver
 ``k``, times ``N``, is χ² with ``2N`` dof when the covariance is honest; the ping passes when the average
 lies inside the two-sided 95 % band ``[χ²_{2N}(0.025), χ²_{2N}(0.975)] / N`` ([1.22, 2.97] for 20 runs).
 
-The error at a ping is the dead-reckoned position (which starts at the navigator's origin at its first
-DVL sample) minus the true displacement from the truth at that sample's measurement time. Each seed draws
-its own heading bias, DVL scale error, clock offsets and noise (sim/realism.py).
+Without position fixes the error at a ping is the dead-reckoned position (which starts at the
+navigator's origin at its first DVL sample) minus the true displacement from the truth at that sample's
+measurement time; with them (a scenario's GNSS and USBL, on in realistic) it is taken on the Earth, the
+navigator's position through its own origin (set by the first fix) into the scenario's NED. Each seed
+draws its own heading bias, DVL scale error, clock offsets, fixes and noise (sim/realism.py).
 
-Run: ``.venv/bin/python -m tests.navconsistency [--seeds 20] [--scenario survey] [--preset realistic]``.
+Run: ``.venv/bin/python -m tests.navconsistency [--seeds 20] [--scenario survey] [--preset realistic]
+[--no-fixes]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import heapq
 
 import numpy as np
 from scipy import stats
 
 from services.navigation.core import Navigator, NavigatorConfig, NavInputError
-from services.sensor_bridge.sim.events import DvlSample
+from services.sensor_bridge.sim.events import DvlSample, PositionFixSample
 from services.sensor_bridge.sim.simulation import Simulation
 from tests.simnav import feed, sensor_events
 
@@ -33,43 +37,64 @@ def nees_band(runs: int, dof: int = 2, level: float = 0.95) -> tuple[float, floa
     return float(stats.chi2.ppf(a, n) / runs), float(stats.chi2.ppf(1.0 - a, n) / runs)
 
 
-def run_nees(sim: Simulation, config: NavigatorConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Per ping: horizontal NEES (NaN where the state is invalid) and the horizontal error norm (m)."""
+def run_nees(
+    sim: Simulation, config: NavigatorConfig | None = None, fixes: bool = True
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Per ping: horizontal NEES (NaN where the state is invalid) and the horizontal error norm (m); and
+    the distance travelled (m). Position fixes (where the realism lets them speak; none when ``fixes`` is
+    False: dead reckoning alone) reach the navigator when they are delivered, as the bridge publishes
+    them."""
     nav = Navigator(config)
     pings = [int(t) for t in sim.ping_stamps_ns]
     states, k, first = [], 0, None
-    for ev in sensor_events(sim):
+    samples = ((e.stamp_ns, e) for e in sensor_events(sim))
+    fx = ((e.delivered_ns, e) for e in sim.position_fixes.events(sim.start_ns)) if fixes else iter(())
+    for now, ev in heapq.merge(samples, fx, key=lambda x: x[0]):
         try:
-            feed(nav, ev)
-            if first is None and isinstance(ev, DvlSample):
-                first = ev.seq  # the navigator's origin: its first accepted DVL sample
+            if isinstance(ev, PositionFixSample):
+                nav.add_position_fix(ev.stamp_ns, ev.latitude_deg, ev.longitude_deg, ev.horizontal_sigma_m)
+            else:
+                feed(nav, ev)
+                if first is None and isinstance(ev, DvlSample):
+                    first = ev.seq  # the navigator's origin: its first accepted DVL sample
         except NavInputError:
             pass  # counted in nav.rejections and dropped, as the service shell does (logged there)
-        while k < len(pings) and pings[k] < ev.stamp_ns:  # the ping is bracketed now
+        while k < len(pings) and pings[k] < now:  # the ping is bracketed now
             states.append(nav.state_at(pings[k]))
             k += 1
-    t0 = float(sim.dvl.t_s[first])  # that sample's measurement time (true clock)
-    origin = sim.true_state(t0).position_ned[0, :2]
     n = len(states)
-    truth = sim.true_state(sim.ping_times_s[:n]).position_ned[:, :2] - origin
+    truth = sim.true_state(sim.ping_times_s[:n]).position_ned[:, :2]
+    est = np.array([s.position_ned[:2] for s in states])
+    if nav.origin is not None:  # on the Earth: through the navigator's origin into the scenario's NED
+        lat, lon = nav.origin.to_geodetic(est[:, 0], est[:, 1])
+        est = np.column_stack(sim.origin.to_local(lat, lon))
+    else:  # dead reckoning from the first DVL sample: compare displacements from it
+        t0 = float(sim.dvl.t_s[first])  # that sample's measurement time (true clock)
+        truth = truth - sim.true_state(t0).position_ned[0, :2]
     nees = np.full(n, np.nan)
     err = np.full(n, np.nan)
     for k, s in enumerate(states):
         if not s.valid:
             continue
-        e = s.position_ned[:2] - truth[k]
+        e = est[k] - truth[k]
         P = s.position_cov[:2, :2]
         nees[k] = float(e @ np.linalg.solve(P, e))
         err[k] = float(np.hypot(*e))
-    return nees, err
+    travelled = float(np.sum(np.linalg.norm(np.diff(truth, axis=0), axis=1)))
+    return nees, err, travelled
 
 
 def consistency(
-    seeds, scenario: str = "survey", preset: str = "realistic", config: NavigatorConfig | None = None
+    seeds,
+    scenario: str = "survey",
+    preset: str = "realistic",
+    config: NavigatorConfig | None = None,
+    fixes: bool = True,
 ) -> dict:
     """Run-averaged NEES per ping over ``seeds`` and the fraction of pings inside the 95 % band."""
-    runs = [run_nees(Simulation(scenario, seed=int(s), realism=preset), config) for s in seeds]
+    runs = [run_nees(Simulation(scenario, seed=int(s), realism=preset), config, fixes) for s in seeds]
     n = min(len(r[0]) for r in runs)
+    final_percent = np.array([100.0 * r[1][n - 1] / r[2] for r in runs])
     nees = np.stack([r[0][:n] for r in runs])
     err = np.stack([r[1][:n] for r in runs])
     ok = np.all(np.isfinite(nees), axis=0)  # pings valid in every run
@@ -87,6 +112,7 @@ def consistency(
         "median_nees": float(np.median(mean)),
         "mean_nees_per_ping": mean,
         "final_error_m": err[:, -1],
+        "final_error_percent_of_distance": final_percent,
     }
 
 
@@ -96,9 +122,10 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--scenario", default="survey")
     ap.add_argument("--preset", default="realistic")
+    ap.add_argument("--no-fixes", action="store_true", help="dead reckoning alone: leave the fixes out")
     args = ap.parse_args()
     seeds = range(args.first_seed, args.first_seed + args.seeds)
-    r = consistency(seeds, args.scenario, args.preset)
+    r = consistency(seeds, args.scenario, args.preset, fixes=not args.no_fixes)
     m = r["mean_nees_per_ping"]
     lo, hi = r["band"]
     print(f"{args.scenario}/{args.preset}, {r['runs']} runs, {r['pings']} pings valid in every run")
@@ -111,6 +138,8 @@ def main() -> None:
     print("mean NEES by tenth of the run: " + " ".join(f"{d.mean():.2f}" for d in deciles))
     final = r["final_error_m"]
     print(f"final horizontal error (m): mean {np.mean(final):.3f}, max {np.max(final):.3f}")
+    pct = r["final_error_percent_of_distance"]
+    print(f"final error (% of the distance): mean {np.mean(pct):.3f}, worst {np.max(pct):.3f}")
 
 
 if __name__ == "__main__":

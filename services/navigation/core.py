@@ -18,13 +18,14 @@ What happens, per stream:
   log increments (for a constant body rate ``φ`` is exactly linear in time with slope ``ω``).
 * **DVL** (1-10 Hz, or 0.3 Hz for a glider's PD0): each sample becomes a *node* of the dead-reckoning
   chain. Velocity in the instrument, body or earth frame is brought to the body origin, lever-arm
-  corrected (``v_b = R_dvl·v_dvl - ω × l``), filtered by :class:`~.filters.VelocityFilter` (a
-  filterpy Kalman filter; see there why this model), and the position integrates the trapezoid of
-  world velocities ``R·v_b`` between nodes (paper 000 eq. 4, ``ṗ = R(φ,θ,ψ)·v_r``). Without bottom
+  corrected (``v_b = R_dvl·v_dvl - ω × l``); the position integrates the trapezoid of these measured
+  world velocities ``R·v_b`` between nodes (paper 000 eq. 4, ``ṗ = R(φ,θ,ψ)·v_r``), and a filterpy Kalman
+  filter smooths them for the published velocity (:class:`~.filters.VelocityFilter`; see there why the
+  position takes the samples, not the filter's output). Without bottom
   lock it coasts on the last good body velocity (rotated by the attitude as it turns), the velocity's
   covariance growing as a random walk of ``coast_process_noise``, for at most ``dvl_dropout_hold_s``;
   then the velocity is invalid, the position stops and its covariance grows at ``max_speed_mps``.
-* **Covariance**: the velocity filter's (DVL noise), plus what the errors it cannot see make of the
+* **Covariance**: the integrated DVL noise (:class:`~.filters.VelocityFilter`), plus what the errors it cannot see make of the
   position (:class:`~.filters.SourceErrorModel`: heading bias, random walk and noise, DVL scale; and
   lever arm, clock offset, tilt): see the settings of each. A state is ``valid`` only while its
   horizontal 1-σ is within ``max_position_sigma_m`` (else ``invalid_reason='position_sigma'``).
@@ -623,10 +624,12 @@ class NavSnapshot:
     Taken by :meth:`Navigator.snapshot`, kept by a store (``services.navigation.store``), handed to a
     new navigator's :meth:`Navigator.resume`. ``stamp_ns``: UTC ns the node is valid at.
     ``position_ned``: body origin (NED, m). ``R_world_body``: attitude there, body→world, row-major 9
-    floats. ``velocity_body``: filtered body velocity (FRD, m/s), zeros when not ``velocity_valid``.
+    floats. ``velocity_body``: the body velocity the chain integrates there (FRD, m/s: the DVL's last
+    sample, held while it coasts), zeros when not ``velocity_valid``.
     ``bottom_lock``: the DVL's lock at the node. ``last_velocity_ns``: stamp of the last DVL velocity
     fused (the dropout hold runs from it). ``distance_m``: dead-reckoned path length (m).
-    ``covariance``: the velocity filter's joint covariance of ``[δp_world, v_body]`` (36 floats,
+    ``covariance``: the chain's joint covariance of ``[δp_world, e_u]`` (position and integrated-velocity
+    errors, ``filters.VelocityFilter.P``; 36 floats,
     row-major; m², m²/s, m²/s²), with the error sources' horizontal position error at the node
     (``filters.SourceErrorModel``) added to its position block, without the ``dr_error_fraction ×
     distance`` term that :meth:`Navigator.state_at` adds on top.
@@ -881,7 +884,9 @@ class _Node:
 
     ``p``: position (NED, m). ``v_in`` / ``v_out``: world velocity (m/s) that the segment ending /
     starting here integrates (they differ only where the velocity became invalid or valid again).
-    ``v_body``: filtered body velocity (m/s), zeros when not ``valid``. ``speed_out``: |v_out|.
+    ``v_body``: filtered body velocity (m/s, the published one), zeros when not ``valid``; ``u_body``: the
+    body velocity the chain integrates (``v_out = R·u_body``; the DVL's sample itself, held while it
+    coasts; None: ``v_body``). ``speed_out``: |v_out|.
     ``t_good``: stamp of the last DVL velocity fused. ``cov``: closed-form propagation from here.
     """
 
@@ -903,6 +908,28 @@ class _Node:
     xab: tuple = ()  # cross-covariance (2×2 row-major, m²) of the filter's and the sources' horizontal δp
     fix_only: bool = False  # put here by a fix, no velocity measured at it (yet: see _commit)
     p_good: tuple = ()  # the filter's horizontal position covariance (nn, ne, ee; m²) at t_good; () none
+    u_body: g.Vec3 | None = None  # the integrated body velocity (see above); None: v_body
+    xat: tuple = ()  # cross-covariance (2×2 row-major) of the filter's horizontal δp with the sources'
+    # parameters (heading error ε, rad; scale s): made by a fix (see _fix_update); () none
+
+
+def _xab_after(k: _Node, p) -> tuple:
+    """``k.xab`` (Cov(a, b), the filter's against the sources' horizontal δp) carried from node ``k`` to
+    the position ``p``: the sources' error grows by ``G·θ`` (``G = [JΔ, Δ]``, ``Δ`` the horizontal step,
+    θ = (ε, s); filters.SourceErrorModel), so ``Cov(a, b') = Cov(a, b) + Cov(a, θ)·Gᵀ``, ``Cov(a, θ)`` being
+    ``k.xat`` (what a fix made; the filter's own increments are independent of θ)."""
+    if not k.xat:
+        return k.xab
+    dn, de = p[0] - k.p[0], p[1] - k.p[1]
+    x0, x1, x2, x3 = k.xat
+    c = k.xab or (0.0, 0.0, 0.0, 0.0)
+    # G rows: n = (-de, dn), e = (dn, de); (X Gᵀ)_ij = Σ_m X_im G_jm
+    return (
+        c[0] + x0 * -de + x1 * dn,
+        c[1] + x0 * dn + x1 * de,
+        c[2] + x2 * -de + x3 * dn,
+        c[3] + x2 * dn + x3 * de,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -1704,18 +1731,24 @@ class Navigator:
             Σ = A + B + C + Cᵀ,  S = Σ + R_fix,  K_a = (A + C)S⁻¹,  K_b = (B + Cᵀ)S⁻¹
             p⁺ = p + (K_a + K_b)(y - p)
             A⁺ = A - K_a S K_aᵀ,  B⁺ = B - K_b S K_bᵀ,  C⁺ = C - K_a S K_bᵀ   (A⁺ + B⁺ + C⁺ + C⁺ᵀ = Σ - ΣS⁻¹Σ)
-            Cov(a, v)⁺ = (I - K_a)·Cov(a, v),  Cov(b, θ)⁺ = (I - K_b)·Cov(b, θ)
+            Cov(a, v)⁺ = (I - K_a)·Cov(a, v)
+            Cov(a, θ)⁺ = (I - K_a)·Cov(a, θ) - K_a·Cov(b, θ),  Cov(b, θ)⁺ = (I - K_b)·Cov(b, θ) - K_b·Cov(a, θ)
 
-        Keeping ``Cov(b, θ)`` is what keeps a biased velocity honest: a scale error the fixes keep pulling
-        back still grows the error coherently between them, so the covariance converges to the lag the
-        bias leaves, not to zero. (Cov(a, θ) and Cov(b, v), which the update would create, are not
-        kept.)"""
+        Keeping the parameters' cross-covariances is what keeps a biased velocity honest: a scale error the
+        fixes keep pulling back still grows the error coherently between them, so the covariance converges
+        to the lag the bias leaves, not to zero. ``Cov(a, θ)`` (``k.xat``) matters as much: a fix that
+        corrects mostly ``a`` (the larger part, after a coarse GNSS origin) leaves ``b`` = θ·J·(p - p₀) as it
+        was, and ``a`` holds the correction, correlated with θ; when the vehicle then turns back and ``b``
+        shrinks, ``C`` must follow (:func:`_xab_after`), or the total shrinks with it (it did: a cross-track
+        σ of 0.12 m against a true error of 1.2 m, 60 s after a USBL fix, on a 10-minute survey).
+        (Cov(b, v), which the update would create, is not kept: the next DVL sample starts ``v`` afresh.)"""
         k = self._nodes[-1]
         P = self._filter.P
         src = np.asarray(k.src, float).reshape(4, 4) if k.src else np.zeros((4, 4))
         A = P[0:2, 0:2].copy()
         B = src[0:2, 0:2].copy()
         C = np.asarray(k.xab, float).reshape(2, 2) if k.xab else np.zeros((2, 2))
+        Xa = np.asarray(k.xat, float).reshape(2, 2) if k.xat else np.zeros((2, 2))
         Rf = np.asarray(R_fix, float)
         p = np.array(k.p[:2])
         if anchor:
@@ -1737,12 +1770,14 @@ class Navigator:
         P[0:2, 2:6] = cross
         P[2:6, 0:2] = cross.T
         if k.src:
-            theta = (np.eye(2) - Kb) @ src[0:2, 2:4]
+            Xb = src[0:2, 2:4].copy()
+            theta = np.zeros((2, 2)) if anchor else (np.eye(2) - Kb) @ Xb - Kb @ Xa
             src[0:2, 0:2] = 0.5 * (B_new + B_new.T)
             src[0:2, 2:4] = theta
             src[2:4, 0:2] = theta.T
             k.src = tuple(src.ravel().tolist())
             k.xab = tuple(C_new.ravel().tolist())
+            k.xat = () if anchor else tuple(((np.eye(2) - Ka) @ Xa - Ka @ Xb).ravel().tolist())
         else:
             P[0:2, 0:2] += 0.5 * (B_new + B_new.T) + C_new + C_new.T  # no sources' model: all in A
         k.p = (float(p_new[0]), float(p_new[1]), k.p[2])
@@ -1876,7 +1911,7 @@ class Navigator:
             stamp_ns=k.t,
             position_ned=k.p,
             R_world_body=tuple(k.R),
-            velocity_body=k.v_body,
+            velocity_body=k.v_body if k.u_body is None else k.u_body,
             velocity_valid=k.valid,
             bottom_lock=k.lock,
             last_velocity_ns=k.t_good,
@@ -1953,7 +1988,7 @@ class Navigator:
             _Node(snap.stamp_ns, p, vw, vw, vb, speed, speed, R, bool(snap.velocity_valid),
                   bool(snap.bottom_lock), int(snap.last_velocity_ns), float(snap.distance_m),
                   f.covariance_model(np.asarray(R).reshape(3, 3)), self._src.P0,
-                  "dvl" if snap.velocity_valid else "none", p_good=p_good)
+                  "dvl" if snap.velocity_valid else "none", p_good=p_good, u_body=vb)
         )  # fmt: skip
         reason = "resumed"
         if gap_ns <= 0:
@@ -2007,15 +2042,16 @@ class Navigator:
             dist = 0.0 if prev is None else prev.distance
             valid = z is not None
             if valid:
-                f.update(z, R_meas)
+                f.measure(0.0, R, R, z, R_meas)
                 start = self._from_track(t) if prev is None and not self._anchored else None
                 if start is not None:
                     p, dist = (start[0], start[1], p[2]), start[3]
                     self._start_at_track(start)
                 self._anchored = True
             vb = tuple(f.velocity_body.tolist()) if valid else _ZERO3
-            vw = g.mat3_apply(R, vb)
-            speed = math.sqrt(vb[0] ** 2 + vb[1] ** 2 + vb[2] ** 2)
+            u = tuple(f.integration_velocity.tolist()) if valid else _ZERO3
+            vw = g.mat3_apply(R, u)
+            speed = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
             if self._R0 is None:
                 self._R0, self._pz0 = R, p[2]
             if prev is None:
@@ -2023,12 +2059,13 @@ class Navigator:
             else:
                 src = prev.src
             if valid:
-                src = self._scale_for(src, vsrc)
+                src, _ = self._scale_for(src, vsrc)
             cov = f.covariance_model(np.asarray(R).reshape(3, 3)) if self._anchored else self._origin_model()
             self._append_node(
                 _Node(t, p, vw, vw, vb, speed, speed, R, valid, lock, t if valid else -(1 << 62), dist,
                       cov, src, vsrc if valid else "none", prev.xab if prev is not None else (),
-                      p_good=_horizontal_block(cov) if valid else ())
+                      p_good=_horizontal_block(cov) if valid else (), u_body=u,
+                      xat=prev.xat if prev is not None else ())
             )  # fmt: skip
             return
         k = self._nodes[-1]
@@ -2042,26 +2079,28 @@ class Navigator:
             R_e = self._attitude_at(t_e)[0] or k.R
             dte = (t_e - k.t) * 1e-9
             f.predict(dte, np.asarray(g.interpolate_rotation_fast(k.R, R_e, 0.5)).reshape(3, 3), q_coast)
-            vb = tuple(f.velocity_body.tolist())
-            v_in = g.mat3_apply(R_e, vb)
+            u = tuple(f.integration_velocity.tolist())
+            v_in = g.mat3_apply(R_e, u)
             p = tuple(pk + 0.5 * dte * (a + b) for pk, a, b in zip(k.p, k.v_out, v_in, strict=True))
-            speed = math.sqrt(vb[0] ** 2 + vb[1] ** 2 + vb[2] ** 2)
+            speed = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
             dist = k.distance + 0.5 * dte * (k.speed_out + speed)
             f.forget_velocity()
             src = self._src.step(k.src, p[0] - k.p[0], p[1] - k.p[1], dte)
             k = _Node(t_e, p, v_in, _ZERO3, _ZERO3, speed, 0.0, R_e, False, False, k.t_good, dist,
                       f.covariance_model(np.asarray(R_e).reshape(3, 3), q_coast), src, "none",
-                      k.xab, p_good=k.p_good)  # fmt: skip
+                      _xab_after(k, p), p_good=k.p_good, xat=k.xat)  # fmt: skip
             self._append_node(k)
         dt = (t - k.t) * 1e-9
         # a step that ends without a velocity is a coast: the velocity drifts as coast_process_noise says
         q = None if z is not None else q_coast
-        f.predict(dt, np.asarray(g.interpolate_rotation_fast(k.R, R, 0.5)).reshape(3, 3), q)
+        if z is None:
+            f.predict(dt, np.asarray(g.interpolate_rotation_fast(k.R, R, 0.5)).reshape(3, 3), q)
+        else:
+            f.measure(dt, np.asarray(k.R).reshape(3, 3), np.asarray(R).reshape(3, 3), z, R_meas)
         t_good = k.t_good
         src = None
         start = None
         if z is not None:
-            f.update(z, R_meas)
             t_good = t
             if not self._anchored:
                 # the first velocity ever: nothing moved the chain before it (no velocity to integrate),
@@ -2078,8 +2117,9 @@ class Navigator:
             f.anchor_position(cfg.initial_position_sigma_m)  # no velocity yet: the chain is the origin
         valid = z is not None or k.valid
         vb = tuple(f.velocity_body.tolist()) if valid else _ZERO3
-        v_out = g.mat3_apply(R, vb)
-        speed = math.sqrt(vb[0] ** 2 + vb[1] ** 2 + vb[2] ** 2)
+        u = tuple(f.integration_velocity.tolist()) if valid else _ZERO3
+        v_out = g.mat3_apply(R, u)
+        speed = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
         # coming back from no velocity: the gap integrates nothing (its covariance already says so)
         v_in, speed_in = (v_out, speed) if k.valid else (k.v_out, k.speed_out)
         # trapezoid of world velocities between nodes (paper 000 eq. 4 integrated)
@@ -2087,17 +2127,17 @@ class Navigator:
         dist = k.distance + 0.5 * dt * (k.speed_out + speed_in)
         if start is not None:
             p, dist = (start[0], start[1], p[2]), start[3]
-        xab = k.xab if src is None else ()
+        xab, xat = (_xab_after(k, p), k.xat) if src is None else ((), ())
         if src is None:
             src = self._src.step(k.src, p[0] - k.p[0], p[1] - k.p[1], dt)
         if z is not None:
-            src = self._scale_for(src, vsrc)
+            src, xat = self._scale_for(src, vsrc, xat)
         cov = f.covariance_model(np.asarray(R).reshape(3, 3), q) if self._anchored else self._origin_model()
         vs = vsrc if z is not None else (k.vsrc if valid else "none")
         p_good = _horizontal_block(cov) if z is not None else k.p_good
         self._append_node(
             _Node(t, p, v_in, v_out, vb, speed_in, speed, R, valid, lock, t_good, dist, cov, src, vs, xab,
-                  p_good=p_good)
+                  p_good=p_good, u_body=u, xat=xat)
         )  # fmt: skip
 
     def _fuse_at_fix_node(self, k: _Node, R: g.Mat3, z, R_meas, lock: bool, vsrc: str) -> None:
@@ -2105,23 +2145,26 @@ class Navigator:
         order): fuse it at the fix's node. The segment ending there keeps what it integrated; the velocity
         leaving it is the one measured now, and the position the fix's."""
         f = self._filter
-        f.update(z, R_meas)  # no time passed since the node: no prediction
-        vb = tuple(f.velocity_body.tolist())
-        k.v_out = g.mat3_apply(R, vb)
-        k.v_body = vb
-        k.speed_out = math.sqrt(vb[0] ** 2 + vb[1] ** 2 + vb[2] ** 2)
+        R3 = np.asarray(k.R).reshape(3, 3)
+        f.measure(0.0, R3, R3, z, R_meas)  # no time passed since the node: no prediction
+        u = tuple(f.integration_velocity.tolist())
+        k.v_out = g.mat3_apply(R, u)
+        k.v_body = tuple(f.velocity_body.tolist())
+        k.u_body = u
+        k.speed_out = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
         k.valid, k.lock, k.t_good, k.vsrc, k.fix_only = True, lock, k.t, vsrc, False
-        k.src = self._scale_for(k.src, vsrc)
+        k.src, k.xat = self._scale_for(k.src, vsrc, k.xat)
         k.cov = f.covariance_model(np.asarray(k.R).reshape(3, 3))
         k.p_good = _horizontal_block(k.cov)
 
-    def _scale_for(self, src: tuple, vsrc: str) -> tuple:
+    def _scale_for(self, src: tuple, vsrc: str, xat: tuple = ()) -> tuple[tuple, tuple]:
         """The error sources' covariance ``src`` with the scale factor of the velocity source ``vsrc``: the
         DVL's (``dvl_scale_sigma_percent``) or the GroundVelocity's (``ground_velocity_scale_sigma_percent``).
         When the source changes, the new instrument's scale error is a new parameter: its variance the new
-        one's, uncorrelated with the error so far (which stays in the position block)."""
+        one's, uncorrelated with the error so far (which stays in the position block); ``xat`` (the filter's
+        position against the parameters) loses its scale column alike. Returns both."""
         if vsrc == self._scale_src or not src:
-            return src
+            return src, xat
         self._scale_src = vsrc
         pct = (
             self.config.dvl_scale_sigma_percent
@@ -2132,7 +2175,9 @@ class Navigator:
         P[3, :] = 0.0
         P[:, 3] = 0.0
         P[3, 3] = (0.01 * pct) ** 2
-        return tuple(P.ravel().tolist())
+        if xat:
+            xat = (xat[0], 0.0, xat[2], 0.0)
+        return tuple(P.ravel().tolist()), xat
 
     def _origin_model(self) -> PositionCovarianceModel:
         """Before the first velocity (a fresh start without bottom lock) nothing moves the chain: its
@@ -2265,7 +2310,8 @@ class Navigator:
             if k.valid and t <= t_exp:
                 valid_v = True
                 vb = k.v_body
-                vw = g.mat3_apply(R, vb) if R is not None else k.v_out
+                u = k.v_body if k.u_body is None else k.u_body
+                vw = g.mat3_apply(R, u) if R is not None else k.v_out
                 p = tuple(pk + 0.5 * tau * (a + b) for pk, a, b in zip(k.p, k.v_out, vw, strict=True))
                 dist = k.distance + tau * k.speed_out
                 v_ping = vw
@@ -2428,8 +2474,8 @@ class Navigator:
             P[1] += ne
             P[3] += ne
             P[4] += ee
-        if k.xab:  # the fixes' correlation of the two (see _fix_update): Var(a + b) = A + B + C + Cᵀ
-            c = k.xab
+        c = _xab_after(k, p)
+        if c:  # the fixes' correlation of the two (see _fix_update): Var(a + b) = A + B + C + Cᵀ
             P[0] += 2.0 * c[0]
             P[1] += c[1] + c[2]
             P[3] += c[1] + c[2]

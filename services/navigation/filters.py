@@ -1,25 +1,33 @@
-"""The velocity Kalman filter of the navigation core: smooths DVL velocity, bridges dropouts.
+"""The dead-reckoning filter of the navigation core: the position integrates the DVL's velocities, a
+Kalman filter smooths them for the published velocity and bridges dropouts.
 
-Model (why this one): an AUV's body velocity changes slowly (large inertia, thrust-limited
-accelerations of a few cm/s²), and a coordinated turn keeps it nearly constant *in the body frame*
-while it rotates in the world. So the state is the body-frame velocity ``v_b`` as a random walk
-driven by white acceleration of spectral density ``q`` (m²/s³), and the DVL measures it directly:
-linear, so filterpy's plain :class:`~filterpy.kalman.KalmanFilter` is exact (no EKF/UKF needed).
-During a bottom-lock dropout the filter only predicts: ``v_b`` is held and its covariance grows as
-``q·Δt``, which is the honest "last good velocity, inflating" the issue asks for.
+**The position and its covariance (why raw samples).** The chain's position integrates the trapezoid of
+the *measured* world velocities ``R·u_k`` between DVL samples (paper 000 eq. 4, ``ṗ = R(φ, θ, ψ)·v_b``):
+``p_{k+1} = p_k + Δt/2·(R_k u_k + R_{k+1} u_{k+1})``. Its error is then the integrated measurement noise and
+nothing else the vehicle does: for any motion the DVL resolves, the trapezoid of the true velocities
+misses the true displacement only by the Brownian-bridge term ``q Δt³/12`` of the accelerations between
+two samples. So the covariance is that of the estimator actually used, whatever the vehicle's
+accelerations, and needs no model of them. (Integrating a Kalman-*filtered* velocity instead gains no
+accuracy, as the filter's DC gain is 1, and its covariance is right only where the vehicle accelerates
+exactly as the filter's process noise says: 2.6 times the true error variance at a steady 1 m/s.) The
+error state is ``[δp_world (3), e_u (3)]``, ``e_u`` the error of the body velocity ``u`` the chain
+integrates (the sample's own noise, ``var R_k``, where one was measured)::
 
-The world position error ``δp`` is carried in the same filter so that the cross-covariance between
-position and velocity errors is kept: a held velocity's error integrates *linearly* into position
-(variance ``∝ T²``), not as a random walk. State ``x = [δp_world (3), v_body (3)]``::
+    measured at k+1:  δp' = δp + Δt/2·R_k e_u + Δt/2·R_{k+1} n_{k+1} + b,   e_u' = n_{k+1}
+    coast (held u):   δp' = δp + Δt·R e_u - Δt/2·R w + b,                  e_u' = e_u - w
 
-    ṗ = R(φ, θ, ψ)·v_b                       (paper 000 eq. 4)
-    F = [[I, Δt·R], [0, I]]                   (R: body→world at the middle of the step)
-    Q = q·[[Δt³/3·I, Δt²/2·R], [Δt²/2·Rᵀ, Δt·I]]   (integrated random walk)
-    H = [0, I],  z = v_b measured by the DVL
+with ``n ~ N(0, R_meas)``, ``w ~ N(0, qΔt I)`` the drift of the true velocity from the held one (white
+acceleration of density ``q``), and ``b ~ N(0, qΔt³/12 I)`` the bridge term, independent of ``w``. The
+coast's covariance is therefore the integrated random walk ``F P Fᵀ + Q``, ``F = [[I, Δt·R], [0, I]]``,
+``Q = q·[[Δt³/3·I, Δt²/2·R], [Δt²/2·Rᵀ, Δt·I]]``.
 
-Only the covariance and the velocity of this filter are used: the position *mean* is integrated by
-the caller with the trapezoid of world velocities (the contract of issue 4), which agrees with the
-filter's mean to second order in Δt.
+**The velocity.** An AUV's body velocity changes slowly (large inertia, thrust-limited accelerations of a
+few cm/s²), and a coordinated turn keeps it nearly constant *in the body frame* while it rotates in the
+world. So the published velocity is filterpy's :class:`~filterpy.kalman.KalmanFilter` over the body
+velocity ``v_b``, a random walk driven by white acceleration of density ``q`` (m²/s³), measured directly
+by the DVL (linear: the plain Kalman filter is exact). It is what the tracker and the status read; the
+position does not integrate it. During a bottom-lock dropout both the filter and the chain hold the last
+velocity, their covariances growing as the coast's ``q`` says: the honest "last good velocity, inflating".
 """
 
 from __future__ import annotations
@@ -41,9 +49,11 @@ class PositionCovarianceModel:
     """Closed-form propagation of the position covariance from one filter node, for per-ping queries.
 
     With no measurement in between, ``P_pp(τ) = A + τ·S + τ²·C + (q τ³/3)·I`` where, at the node,
-    ``A = P_pp``, ``S = P_pv Rᵀ + R P_vp``, ``C = R P_vv Rᵀ`` (world frame, m², m²/s, m²/s²) — the
-    position block of ``F P Fᵀ + Q`` above with ``R`` frozen at the node. All as row-major 9-tuples
-    of plain floats so a query costs a few microseconds. ``vv`` is ``P_vv`` (body, m²/s²).
+    ``A = P_pp``, ``S = P_pu Rᵀ + R P_up``, ``C = R P_uu Rᵀ`` (world frame, m², m²/s, m²/s²) — the
+    position block of the coast's ``F P Fᵀ + Q`` above with ``R`` frozen at the node (inside a segment
+    whose end was measured it is a bound within a few mm² of the trapezoid's). All as row-major 9-tuples
+    of plain floats so a query costs a few microseconds. ``vv`` is the Kalman filter's covariance of the
+    published velocity (body, m²/s²), not ``P_uu``.
     """
 
     A: tuple
@@ -73,11 +83,16 @@ class PositionCovarianceModel:
 
 
 class VelocityFilter:
-    """filterpy :class:`KalmanFilter` over ``[δp_world, v_body]`` (see the module docstring).
+    """The chain's error covariance and the smoothed body velocity (see the module docstring).
 
-    ``q``: white-acceleration spectral density (m²/s³). ``initial_position_sigma_m``: 1-σ of the
-    start position (m). ``unknown_velocity_sigma_mps``: 1-σ given to a velocity nobody measured
-    (at start and after a dropout outlasts the hold time), typically the vehicle's maximum speed.
+    ``q``: white-acceleration spectral density (m²/s³) of the body velocity. ``initial_position_sigma_m``:
+    1-σ of the start position (m). ``unknown_velocity_sigma_mps``: 1-σ given to a velocity nobody
+    measured (at start and after a dropout outlasts the hold time), typically the vehicle's maximum speed.
+
+    :attr:`P` is the joint covariance of ``[δp_world, e_u]``, the errors of the chain's position and of
+    the body velocity it integrates (:attr:`integration_velocity`); callers that move the position (a
+    fix, an anchor, a restart) edit it in place. :attr:`velocity_body` and :attr:`velocity_cov` are the
+    Kalman filter's, for publishing.
     """
 
     def __init__(self, q: float, initial_position_sigma_m: float, unknown_velocity_sigma_mps: float) -> None:
@@ -85,27 +100,36 @@ class VelocityFilter:
         self.unknown_velocity_var = float(unknown_velocity_sigma_mps) ** 2
         from filterpy.kalman import KalmanFilter  # loaded at the service's start (import_at_start above)
 
-        kf = KalmanFilter(dim_x=6, dim_z=3)
-        kf.x = np.zeros((6, 1))
-        kf.P = np.diag([initial_position_sigma_m**2] * 3 + [self.unknown_velocity_var] * 3)
-        kf.H = np.hstack([np.zeros((3, 3)), np.eye(3)])
+        kf = KalmanFilter(dim_x=3, dim_z=3)
+        kf.x = np.zeros((3, 1))
+        kf.P = np.eye(3) * self.unknown_velocity_var
+        kf.H = np.eye(3)
         kf.R = np.eye(3) * 1e-4
         self._kf = kf
+        self.P = np.diag([initial_position_sigma_m**2] * 3 + [self.unknown_velocity_var] * 3)
+        """Joint covariance of ``[δp_world, e_u]`` (6, 6): m², m²/s, m²/s²."""
+        self._u = np.zeros(3)
 
     @property
     def velocity_body(self) -> np.ndarray:
-        """Filtered body velocity (FRD, m/s), shape (3,)."""
-        return self._kf.x[3:6, 0].copy()
+        """Filtered body velocity (FRD, m/s), shape (3,): what is published."""
+        return self._kf.x[:, 0].copy()
 
     @property
-    def P(self) -> np.ndarray:
-        """Joint covariance of ``[δp_world, v_body]`` (6, 6)."""
+    def velocity_cov(self) -> np.ndarray:
+        """Covariance (3, 3, m²/s²) of :attr:`velocity_body`."""
         return self._kf.P
 
+    @property
+    def integration_velocity(self) -> np.ndarray:
+        """The body velocity (FRD, m/s) the chain integrates: the last one measured, held while coasting."""
+        return self._u.copy()
+
     def predict(self, dt_s: float, R_world_body: np.ndarray, q: float | None = None) -> None:
-        """Propagate ``dt_s`` seconds with the body→world rotation ``R_world_body`` (3, 3) of the step;
-        ``q`` (m²/s³): the white-acceleration density of this step (default the filter's own, ``self.q``;
-        a coast without bottom lock passes its own)."""
+        """A step of ``dt_s`` seconds that ends with no velocity measured (a coast): the velocity is held;
+        ``R_world_body`` (3, 3): the body→world rotation of the step; ``q`` (m²/s³): the white-acceleration
+        density of the step (default the filter's own, ``self.q``; a coast without bottom lock passes its
+        own)."""
         if dt_s <= 0.0:
             return
         q = self.q if q is None else float(q)
@@ -117,63 +141,82 @@ class VelocityFilter:
         Q[0:3, 3:6] = R * (q * dt**2 / 2.0)
         Q[3:6, 0:3] = R.T * (q * dt**2 / 2.0)
         Q[3:6, 3:6] = np.eye(3) * (q * dt)
-        self._kf.predict(F=F, Q=Q)  # x = F x ; P = F P Fᵀ + Q
+        self.P = F @ self.P @ F.T + Q
+        self._kf.predict(F=np.eye(3), Q=np.eye(3) * (q * dt))  # the filter's velocity is held too
 
-    def update(self, v_body_measured: np.ndarray, R_meas: np.ndarray) -> None:
-        """Fuse one DVL velocity (body FRD, m/s) with covariance ``R_meas`` (3, 3, m²/s²).
-
-        The velocity takes filterpy's optimal update. The position mean is *not* corrected (the caller
-        integrates it), so its covariance must be that of an estimator whose position gain is zero — a
-        Schmidt "consider" update: Joseph form with the position rows of K zeroed. Otherwise a velocity
-        measured after a dropout would shrink the position covariance through the cross-covariance
-        while the position itself stayed as wrong as before.
-        """
+    def measure(
+        self,
+        dt_s: float,
+        R_start: np.ndarray,
+        R_end: np.ndarray,
+        v_body_measured: np.ndarray,
+        R_meas: np.ndarray,
+    ) -> None:
+        """A step of ``dt_s`` seconds (0 for a velocity at the same instant as the node) that ends with
+        the body velocity ``v_body_measured`` (FRD, m/s; covariance ``R_meas`` (3, 3, m²/s²)) measured:
+        the chain's trapezoid takes it, the filter fuses it. ``R_start``, ``R_end`` (3, 3): body→world at
+        the step's two ends."""
+        dt = max(float(dt_s), 0.0)
+        q = self.q
+        z = np.asarray(v_body_measured, float).reshape(3)
+        Rm = np.asarray(R_meas, float)
+        Rs, Re = np.asarray(R_start, float).reshape(3, 3), np.asarray(R_end, float).reshape(3, 3)
+        F = np.zeros((6, 6))
+        F[0:3, 0:3] = np.eye(3)
+        F[0:3, 3:6] = 0.5 * dt * Rs  # the held error's half of the trapezoid; e_u starts afresh
+        N = np.empty((6, 6))
+        G = 0.5 * dt * Re  # the new sample's half
+        N[0:3, 0:3] = G @ Rm @ G.T + np.eye(3) * (q * dt**3 / 12.0)  # + the bridge term
+        N[0:3, 3:6] = G @ Rm
+        N[3:6, 0:3] = N[0:3, 3:6].T
+        N[3:6, 3:6] = Rm
+        P = F @ self.P @ F.T + N
+        self.P = 0.5 * (P + P.T)
+        self._u = z.copy()
         kf = self._kf
-        P_prior = kf.P.copy()
-        p_prior = kf.x[0:3].copy()
-        R_meas = np.asarray(R_meas, float)
-        # y = z - Hx ; S = HPHᵀ + R ; K = PHᵀS⁻¹ ; x = x + Ky
-        kf.update(np.asarray(v_body_measured, float).reshape(3, 1), R=R_meas)
-        K = kf.K.copy()
-        K[0:3, :] = 0.0  # consider the position: no correction of its mean
-        I_KH = np.eye(6) - K @ kf.H
-        kf.P = I_KH @ P_prior @ I_KH.T + K @ R_meas @ K.T  # P = (I-KH)P(I-KH)ᵀ + KRKᵀ (Joseph)
-        kf.x[0:3] = p_prior
+        if dt > 0.0:
+            kf.predict(F=np.eye(3), Q=np.eye(3) * (q * dt))
+        kf.update(z.reshape(3, 1), R=Rm)  # y = z - x ; S = P + R ; K = PS⁻¹ ; x = x + Ky
 
     def forget_velocity(self) -> None:
         """The velocity is no longer known: zero it, give it ``unknown_velocity_sigma²``, decorrelate."""
-        kf = self._kf
-        kf.x[3:6, 0] = 0.0
-        kf.P[0:3, 3:6] = 0.0
-        kf.P[3:6, 0:3] = 0.0
-        kf.P[3:6, 3:6] = np.eye(3) * self.unknown_velocity_var
+        self._kf.x[:, 0] = 0.0
+        self._kf.P = np.eye(3) * self.unknown_velocity_var
+        self._u = np.zeros(3)
+        P = self.P
+        P[0:3, 3:6] = 0.0
+        P[3:6, 0:3] = 0.0
+        P[3:6, 3:6] = np.eye(3) * self.unknown_velocity_var
 
     def restore(self, P: np.ndarray, velocity_body) -> None:
-        """Take the joint covariance ``P`` (6, 6) and body velocity (3,) (m/s) of an earlier filter
-        (a navigation process that restarts: see ``Navigator.resume``); the position error mean is 0."""
+        """Take the joint covariance ``P`` (6, 6) and the integrated body velocity (3,) (m/s) of an earlier
+        filter (a navigation process that restarts: see ``Navigator.resume``); the filter's velocity
+        starts from the same, as well known."""
         P = np.asarray(P, float)
         if P.shape != (6, 6):
             raise ValueError(f"P must be (6, 6), got {P.shape}")
-        self._kf.P = 0.5 * (P + P.T)
-        self._kf.x = np.zeros((6, 1))
-        self._kf.x[3:6, 0] = np.asarray(velocity_body, float).reshape(3)
+        self.P = 0.5 * (P + P.T)
+        self._u = np.asarray(velocity_body, float).reshape(3).copy()
+        self._kf.x = self._u.reshape(3, 1).copy()
+        self._kf.P = self.P[3:6, 3:6].copy()
 
     def anchor_position(self, sigma_m: float) -> None:
         """Start the position error afresh (the origin is here): variance ``sigma_m²`` per axis, no
         correlation with the velocity."""
-        kf = self._kf
-        kf.P[0:3, 0:3] = np.eye(3) * float(sigma_m) ** 2
-        kf.P[0:3, 3:6] = 0.0
-        kf.P[3:6, 0:3] = 0.0
+        P = self.P
+        P[0:3, 0:3] = np.eye(3) * float(sigma_m) ** 2
+        P[0:3, 3:6] = 0.0
+        P[3:6, 0:3] = 0.0
 
     def inflate_position(self, extra_var_m2: float) -> None:
         """Add ``extra_var_m2`` (m²) to each position variance (e.g. after a clock resynchronisation)."""
-        self._kf.P[0:3, 0:3] += np.eye(3) * float(extra_var_m2)
+        self.P[0:3, 0:3] += np.eye(3) * float(extra_var_m2)
 
     def covariance_model(self, R_world_body: np.ndarray, q: float | None = None) -> PositionCovarianceModel:
         """The closed-form propagation from the current state, with the node's rotation (3, 3) and the
-        white-acceleration density ``q`` (m²/s³) of what follows (default the filter's own)."""
-        P = self._kf.P
+        white-acceleration density ``q`` (m²/s³) of what follows (default the filter's own); its ``vv`` is
+        the filter's velocity covariance (the published one)."""
+        P = self.P
         R = np.asarray(R_world_body, float)
         A = P[0:3, 0:3]
         B = P[0:3, 3:6] @ R.T
@@ -183,7 +226,7 @@ class VelocityFilter:
             A=tuple(A.ravel().tolist()),
             S=tuple(S.ravel().tolist()),
             C=tuple(C.ravel().tolist()),
-            vv=tuple(P[3:6, 3:6].ravel().tolist()),
+            vv=tuple(self._kf.P.ravel().tolist()),
             q=self.q if q is None else float(q),
         )
 

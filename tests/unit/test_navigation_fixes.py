@@ -304,7 +304,11 @@ def test_a_fix_and_a_velocity_of_the_same_stamp_may_come_in_either_order():
         np.testing.assert_allclose(sa.position_ned[:2], [0.0, t], atol=1.5)  # east at 1 m/s, 0.5 m fixes
         # the two orders differ only in the order of two updates at one instant: millimetres
         np.testing.assert_allclose(sa.position_ned, sb.position_ned, atol=5e-3)
-        np.testing.assert_allclose(sa.position_cov, sb.position_cov, rtol=0.02, atol=1e-6)
+        np.testing.assert_allclose(sa.position_cov[:2, :2], sb.position_cov[:2, :2], rtol=0.02, atol=1e-6)
+        # vertically nothing fixes the chain, so the one real difference shows: fix first, the segment
+        # ending at the fix was integrated on the held velocity (a coast, var Δt²σ²) before the velocity
+        # of that instant came, velocity first on the trapezoid of two samples (var Δt²σ²/2)
+        assert sb.position_cov[2, 2] == pytest.approx(sa.position_cov[2, 2], rel=0.15)
 
 
 def test_a_resumed_navigator_keeps_the_origin_of_the_frame_it_resumes_in():
@@ -403,3 +407,71 @@ def test_with_no_error_sources_a_fix_update_is_filterpys_kalman_update_of_the_po
     k = nav._nodes[-1]
     np.testing.assert_allclose(k.p[:2], kf.x[:2, 0], atol=1e-6)
     np.testing.assert_allclose(nav._filter.P[0:2, :], kf.P[0:2, :], rtol=1e-9, atol=1e-12)
+
+
+def _out_and_back(sigma_fix: float) -> tuple[dict, list[tuple[float, np.ndarray]]]:
+    """North at 1 m/s for 100 s, a half turn to port in 10 s, south for 90 s; GroundVelocity at 5 Hz
+    (σ 1e-4 m/s), attitude at 20 Hz, the origin from a fix at 0 s (σ 2 m), one fix at 100 s. Returns the
+    states at 100, 150 and 200 s (taken as they happen) and the world displacement of each velocity step
+    (s, Δ) from the attitude at its ends."""
+    cfg = NavigatorConfig(
+        heading_bias_sigma_deg=1.0, heading_random_walk_deg_per_sqrt_s=0.0, heading_noise_deg=0.0,
+        ground_velocity_scale_sigma_percent=1.0, attitude_tilt_sigma_deg=0.0, dvl_lever_arm_sigma_m=0.0,
+        clock_offset_sigma_s=0.0, velocity_process_noise=1e-12,
+    )  # fmt: skip
+    nav = Navigator(cfg)
+
+    def yaw(t: float) -> float:
+        return 0.0 if t <= 100.0 else (math.pi if t >= 110.0 else -math.pi * (t - 100.0) / 10.0)
+
+    steps, last, states = [], None, {}
+    for i in range(int(200 * S / ATT_NS) + 1):
+        t_ns = i * ATT_NS
+        t = t_ns / S
+        nav.add_attitude(T0 + t_ns, 0.0, 0.0, yaw(t))
+        if t_ns % (200 * 10**6) == 0:
+            nav.add_ground_velocity(T0 + t_ns, [1.0, 0.0, 0.0], frame="body", velocity_cov=np.eye(3) * 1e-8)
+            v = np.array([math.cos(yaw(t)), math.sin(yaw(t))])
+            if last is not None:
+                steps.append((t, 0.5 * (t - last[0]) * (last[1] + v)))  # the trapezoid's step
+            last = (t, v)
+            if t_ns == 0:
+                assert _fix(nav, 0, 0.0, 0.0, 2.0) == "origin"
+            elif t_ns == 100 * S:
+                assert _fix(nav, t_ns, 100.0, 0.0, sigma_fix) == "updated"
+            if t_ns in (100 * S, 150 * S, 200 * S):
+                states[t] = nav.state_at(T0 + t_ns)
+    return states, steps
+
+
+def test_a_fix_keeps_the_correlation_of_the_position_with_the_heading_bias_it_corrected():
+    """The horizontal covariance after an out-and-back leg with a fix at the far end is the joint
+    consider filter's over [δp_n, δp_e, ε, s] (numpy below, one state for the whole error, not the
+    navigator's split into the velocity filter's and the error sources' parts). Before the fix the
+    cross-track error is ε × 100 m; the fix takes it out, and on the way back ε turns every step again, so
+    the true σ grows from the fix's as ε × the distance back. The error sources' part alone, ε × the
+    displacement from the start, shrinks on the way back: a split that drops the position's correlation
+    with ε after the fix (as this navigator's did) shrank with it, and reported 0.12 m cross-track where
+    the truth was 1.2 m on a 10-minute survey."""
+    sigma_fix = 0.5
+    states, steps = _out_and_back(sigma_fix)
+    eps2, s2 = math.radians(1.0) ** 2, 0.01**2
+    P = np.diag([4.0, 4.0, eps2, s2])  # the origin fix's σ 2 m; the parameters' priors
+    checks = {}
+    for t, (dn, de) in steps:
+        F = np.eye(4)
+        F[0, 2], F[0, 3], F[1, 2], F[1, 3] = -de, dn, dn, de
+        P = F @ P @ F.T
+        if t == 100.0:  # Schmidt update: the parameters considered, not corrected
+            H = np.hstack([np.eye(2), np.zeros((2, 2))])
+            Sm = H @ P @ H.T + np.eye(2) * sigma_fix**2
+            K = P @ H.T @ np.linalg.inv(Sm)
+            K[2:4, :] = 0.0
+            IKH = np.eye(4) - K @ H
+            P = IKH @ P @ IKH.T + K @ (np.eye(2) * sigma_fix**2) @ K.T
+        if t in (100.0, 150.0, 200.0):
+            checks[t] = P[0:2, 0:2].copy()
+    assert math.sqrt(checks[100.0][1, 1]) < 0.5 < 1.2 < math.sqrt(checks[200.0][1, 1])  # ~ε × 90 m
+    for t, expected in checks.items():
+        got = states[t].position_cov[0:2, 0:2]
+        np.testing.assert_allclose(got, expected, rtol=2e-3, atol=1e-6, err_msg=f"at {t} s")
