@@ -126,6 +126,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     keys = rec.keys
     duration = run.duration_s
     summary = build_summary(scenario, seed, rec, launcher, consumers, duration, completed, realism=realism)
+    summary["stopped"] = run.stopped  # why an incomplete run ended (None when it completed)
     summary["realism"] = world.realism.as_dict()
     summary["injected_errors"] = world.errors.as_dict()
     if "seafloor_mapper" in launcher.children and db_path.exists():
@@ -145,7 +146,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n")
     (out / "report.md").write_text(render_report(summary))
     if not opts.quiet:
-        state = "completed" if completed else "INCOMPLETE"
+        state = "completed" if completed else f"INCOMPLETE ({run.stopped})"
         print(f"demo {state} in {duration:.1f} s, realism {world.realism.preset}; report in {out}/")
     return summary
 
@@ -538,7 +539,8 @@ def render_report(s: dict[str, Any]) -> str:
         f"# flsight demo: {s['scenario']} (seed {s['seed']})",
         "",
         f"{s['frames']} frames in {s['duration_s']} s; run "
-        f"{'completed' if s['completed'] else 'INCOMPLETE'}.",
+        f"{'completed' if s['completed'] else 'INCOMPLETE'}"
+        f"{'' if s['completed'] or not s.get('stopped') else ': ' + str(s['stopped'])}.",
         *_realism_lines(s),
         "",
         "## Services",

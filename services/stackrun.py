@@ -52,7 +52,7 @@ PER_PING_TOPIC = {
     "obstacle_tracker": "tracker/tracks",
     "seafloor_mapper": "mapper/scanline",
 }
-CAUGHT_UP_GRACE_S = 30.0  # after the bridge finished, how long consumers may take to report the last ping
+CAUGHT_UP_GRACE_S = 30.0  # after the bridge finished, how long consumers may go without progress
 
 
 def free_port() -> int:
@@ -152,12 +152,21 @@ class BusWatch:
             self.triggers.append(m)
 
     def trigger_caught_up(self) -> bool:
-        """The trigger has looked at the map after the last scan line the mapper published."""
+        """The trigger has taken every scan line the mapper published (on its grid, or refused: its ping's
+        navigation beyond the trigger's limits) and looked at the map after the last one it kept."""
         mapper, trig = self.health.get("seafloor_mapper"), self.health.get("detection_trigger")
         if trig is None:
             return False
         lines = mapper.messages_out.get(self.keys.mapper_scanline, 0) if mapper else 0
-        return trig.stats.get("lines") == lines and trig.stats.get("evaluated_lines") == lines
+        kept = trig.stats.get("lines", 0.0)
+        return kept + trig.stats.get("refused_lines", 0.0) == lines and trig.stats.get("evaluated_lines") == kept
+
+    def trigger_progress(self) -> tuple:
+        """The trigger's scan-line counters (kept, refused, evaluated): they change while it works."""
+        trig = self.health.get("detection_trigger")
+        if trig is None:
+            return ()
+        return tuple(trig.stats.get(k) for k in ("lines", "refused_lines", "evaluated_lines"))
 
     def on_health(self, sample: zenoh.Sample) -> None:
         try:
@@ -345,6 +354,7 @@ def run_lockstep(
         launcher.start_services()
         deadline = started + timeout_s
         last_line, last_print, finished_at = "", 0.0, time.monotonic()
+        last_progress: tuple = ()
         stopped = "timeout"
         while time.monotonic() < deadline:
             launcher.poll()
@@ -374,6 +384,11 @@ def run_lockstep(
                 progress(line, quiet)
                 last_line, last_print = line, time.monotonic()
             if done_bridge:
+                # the grace runs from the last progress any consumer made: a trigger working through a
+                # long dive's scan lines after the bridge finished is slow, not stuck
+                now_progress = (tuple(seen.values()), n_nav, watch.trigger_progress())
+                if now_progress != last_progress:
+                    last_progress, finished_at = now_progress, time.monotonic()
                 caught_up = (
                     all(s >= published - 1 for s in seen.values())
                     and ("navigation" not in consumers or n_nav >= published)
@@ -382,7 +397,7 @@ def run_lockstep(
                 if caught_up or time.monotonic() - finished_at > CAUGHT_UP_GRACE_S:
                     completed = caught_up and (frames_expected is None or published == frames_expected)
                     if not caught_up:
-                        stopped = f"consumers did not catch up within {CAUGHT_UP_GRACE_S:.0f} s"
+                        stopped = f"consumers made no progress for {CAUGHT_UP_GRACE_S:.0f} s"
                     elif not completed:
                         stopped = f"the bridge published {published} of {frames_expected} frames"
                     else:

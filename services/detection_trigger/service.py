@@ -197,6 +197,7 @@ class TriggerService(Service):
         self.nav_first = FirstPerPing()  # a ping's first state is taken, its correction is not (publish_now)
         self.lines = 0
         self.evaluated_lines = 0
+        self.refused_lines = 0  # scan lines taken in but not put on the grid (clock, navigation, unmappable)
         self.lines_not_looked = 0  # look_each_line: lines line_may_confirm() passed over
         self.last_update = 0.0  # wall clock of the last scan line (idle check)
         self.next_eval_ns: int | None = None  # measurement time at which the map is looked at next
@@ -294,6 +295,7 @@ class TriggerService(Service):
     def on_line(self, m: ScanLine, key: str) -> None:
         resynced = self.admit_stamp("mapper/scanline", m.header.stamp_ns)
         if resynced is None:  # a line stamped off the clock would hold the next look at the map off
+            self.refused_lines += 1
             return
         if resynced:
             self.next_eval_ns, self.line_stamp_ns = None, 0
@@ -302,6 +304,7 @@ class TriggerService(Service):
             limit = "max_coast_sigma_m" if refused == "nav_coast_sigma" else "max_altitude_sigma_m"
             text = f"scan line of ping {m.ping_seq}: its navigation exceeded {limit}"
             self.note_error(f"line_{refused}", text)
+            self.refused_lines += 1
             return
         if not self.grid_settled:
             self._settle_grid(self._map_cell_size())
@@ -310,6 +313,7 @@ class TriggerService(Service):
                 self.grid.add(m.points_ned_m, m.heights_m, m.ping_seq)
             except MapInputError as exc:  # a line no map can hold (points a continent away)
                 self.note_error("line_unmappable", f"scan line of ping {m.ping_seq}: {exc}")
+                self.refused_lines += 1
                 return
         self.lines += 1
         self.last_update = time.monotonic()
@@ -548,6 +552,7 @@ class TriggerService(Service):
         stats = {
             "lines": float(self.lines),
             "evaluated_lines": float(self.evaluated_lines),
+            "refused_lines": float(self.refused_lines),
             "triggers": float(len(self.objects.objects)),
             "restored_lines": float(self.restored_lines),
             "nav_later_states": float(self.nav_first.later),
