@@ -159,7 +159,8 @@ class BusWatch:
             return False
         lines = mapper.messages_out.get(self.keys.mapper_scanline, 0) if mapper else 0
         kept = trig.stats.get("lines", 0.0)
-        return kept + trig.stats.get("refused_lines", 0.0) == lines and trig.stats.get("evaluated_lines") == kept
+        refused = trig.stats.get("refused_lines", 0.0)
+        return kept + refused == lines and trig.stats.get("evaluated_lines") == kept
 
     def trigger_progress(self) -> tuple:
         """The trigger's scan-line counters (kept, refused, evaluated): they change while it works."""

@@ -25,15 +25,16 @@ What happens, per stream:
   lock it coasts on the last good body velocity (rotated by the attitude as it turns), the velocity's
   covariance growing as a random walk of ``coast_process_noise``, for at most ``dvl_dropout_hold_s``;
   then the velocity is invalid, the position stops and its covariance grows at ``max_speed_mps``.
-* **Covariance**: the integrated DVL noise (:class:`~.filters.VelocityFilter`), plus what the errors it cannot see make of the
-  position (:class:`~.filters.SourceErrorModel`: heading bias, random walk and noise, DVL scale; and
-  lever arm, clock offset, tilt): see the settings of each. A state is ``valid`` only while its
-  horizontal 1-σ is within ``max_position_sigma_m`` (else ``invalid_reason='position_sigma'``).
-  Slant ranges of the beams give an altitude through the full attitude: each beam's bottom point is
-  placed in the dead-reckoning frame and fused into :class:`~.filters.SeafloorTracker`, the local
-  seafloor plane along the track, which leaves out beams that lie well above it (on an object: a
-  wreck's hull, a rock) so the altitude stays that over the seafloor; ``altitude_sigma_m`` says how
-  well it is known (it grows while every beam is on an object and the plane is only predicted).
+* **Covariance**: the integrated DVL noise (:class:`~.filters.VelocityFilter`), plus what the errors it
+  cannot see make of the position (:class:`~.filters.SourceErrorModel`: heading bias, random walk and
+  noise, DVL scale; and lever arm, clock offset, tilt): see the settings of each. A state is ``valid``
+  only while its horizontal 1-σ is within ``max_position_sigma_m`` (else
+  ``invalid_reason='position_sigma'``). Slant ranges of the beams give an altitude through the full
+  attitude: each beam's bottom point is placed in the dead-reckoning frame and fused into
+  :class:`~.filters.SeafloorTracker`, the local seafloor plane along the track, which leaves out beams
+  that lie well above it (on an object: a wreck's hull, a rock) so the altitude stays that over the
+  seafloor; ``altitude_sigma_m`` says how well it is known (it grows while every beam is on an object
+  and the plane is only predicted).
 * **GroundVelocity** (:meth:`Navigator.add_ground_velocity`: an INS, a speed log, a recording's own
   Velocity along its Heading): a node of the same chain as a DVL sample without beams (no altitude), the
   velocity taken as the body origin's (no lever arm). A DVL's bottom track wins while it has lock
@@ -1732,7 +1733,8 @@ class Navigator:
             p⁺ = p + (K_a + K_b)(y - p)
             A⁺ = A - K_a S K_aᵀ,  B⁺ = B - K_b S K_bᵀ,  C⁺ = C - K_a S K_bᵀ   (A⁺ + B⁺ + C⁺ + C⁺ᵀ = Σ - ΣS⁻¹Σ)
             Cov(a, v)⁺ = (I - K_a)·Cov(a, v)
-            Cov(a, θ)⁺ = (I - K_a)·Cov(a, θ) - K_a·Cov(b, θ),  Cov(b, θ)⁺ = (I - K_b)·Cov(b, θ) - K_b·Cov(a, θ)
+            Cov(a, θ)⁺ = (I - K_a)·Cov(a, θ) - K_a·Cov(b, θ)
+            Cov(b, θ)⁺ = (I - K_b)·Cov(b, θ) - K_b·Cov(a, θ)
 
         Keeping the parameters' cross-covariances is what keeps a biased velocity honest: a scale error the
         fixes keep pulling back still grows the error coherently between them, so the covariance converges

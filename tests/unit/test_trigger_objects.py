@@ -23,6 +23,7 @@ from services.detection_trigger.objects import (
     TriggerEvent,
     TriggerInputError,
     find_candidates,
+    row_nanmedian,
 )
 from services.sensor_bridge.sim import Simulation
 
@@ -628,3 +629,20 @@ def test_a_part_absorbed_while_its_object_moves_on_is_never_a_second_trigger():
     assert [ev.is_new for ev in third] == [False], [(ev.trigger_id, ev.position_ned[:2]) for ev in third]
     assert abs(third[0].position_ned[0] - 11.25) < 0.1 and third[0].trigger_id == first[0].trigger_id
     assert len(tracker.objects) == 1
+
+
+@pytest.mark.parametrize("width", [1, 2, 9, 81])
+def test_row_nanmedian_is_numpys_nanmedian(width):
+    """The background's median of block medians: np.nanmedian (the oracle) row by row, with rows of every
+    count of finite values, all-NaN ones included (NaN), odd and even counts."""
+    import warnings
+
+    rng = np.random.default_rng(width)
+    x = rng.normal(0.0, 0.3, (500, width))
+    x[rng.random(x.shape) < rng.random((500, 1))] = np.nan  # each row its own share of NaN
+    x[:5] = np.nan
+    x[5:10] = np.round(x[5:10], 1)  # ties
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        expected = np.nanmedian(x, axis=1)
+    np.testing.assert_array_equal(row_nanmedian(x), expected)
