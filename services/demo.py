@@ -127,6 +127,9 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     duration = run.duration_s
     summary = build_summary(scenario, seed, rec, launcher, consumers, duration, completed, realism=realism)
     summary["stopped"] = run.stopped  # why an incomplete run ended (None when it completed)
+    nees = summary["navigation"].pop("nees", None)  # per ping: for flsight evaluate, not the summary
+    if nees is not None:
+        (out / "nav_nees.json").write_text(json.dumps(nees) + "\n")
     summary["realism"] = world.realism.as_dict()
     summary["injected_errors"] = world.errors.as_dict()
     if "seafloor_mapper" in launcher.children and db_path.exists():
@@ -180,7 +183,15 @@ def nav_accuracy(
     if geo.any():  # how far the last state's origin (the first fix's) is from the scenario's
         origin_error = float(np.hypot(*sim.origin.to_local(*origins[int(np.flatnonzero(geo)[-1])])))
     valid = np.array([nav[s].valid for s in seqs])
-    err = np.linalg.norm((est - truth)[:, :2], axis=1)
+    e2 = (est - truth)[:, :2]
+    err = np.linalg.norm(e2, axis=1)
+    # the horizontal NEES eᵀP⁻¹e of each valid state (NaN otherwise): flsight evaluate averages it over the
+    # seeds at each ping for the consistency test (evaluate.nees_consistency)
+    nees = np.full(len(seqs), np.nan)
+    for k, s in enumerate(seqs):
+        P = np.asarray(nav[s].position_covariance, float)[:2, :2]
+        if valid[k] and np.all(np.isfinite(P)) and np.linalg.det(P) > 0.0:
+            nees[k] = float(e2[k] @ np.linalg.solve(P, e2[k]))
     travelled = float(np.sum(np.linalg.norm(np.diff(truth[:, :2], axis=0), axis=1)))
     final = float(err[-1])
     return {
@@ -193,6 +204,9 @@ def nav_accuracy(
         "extrapolated_states": int(sum(nav[s].extrapolated for s in seqs)),
         "frame": "geodetic" if geo.all() else ("local" if not geo.any() else "mixed"),
         "origin_error_m": None if origin_error is None else round(origin_error, 4),
+        "nees_mean": round(float(np.nanmean(nees)), 4) if np.isfinite(nees).any() else None,
+        "nees": {"seq": [int(s) for s in seqs], "value": [None if not np.isfinite(v) else round(float(v), 5)
+                                                           for v in nees]},
     }
 
 

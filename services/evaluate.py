@@ -51,6 +51,9 @@ __all__ = [
     "tracker_object_figures",
     "aggregate",
     "render_evaluation_report",
+    "nees_band",
+    "nees_consistency",
+    "NeesConsistency",
     "write_results_csv",
     "read_results_csv",
     "run_evaluate",
@@ -417,6 +420,73 @@ def aggregate(
     return stats
 
 
+def nees_band(runs: int, dof: int = 2, level: float = 0.95) -> tuple[float, float]:
+    """Two-sided ``level`` band of the NEES averaged over ``runs`` independent runs of ``dof`` dof: with an
+    honest covariance, ``runs ×`` the average is χ² with ``runs × dof`` dof (Bar-Shalom, Li & Kirubarajan,
+    *Estimation with Applications to Tracking and Navigation*, 2001, §5.4.2); [1.22, 2.97] for 20 runs."""
+    from scipy import stats
+
+    a = (1.0 - level) / 2.0
+    n = runs * dof
+    return float(stats.chi2.ppf(a, n) / runs), float(stats.chi2.ppf(1.0 - a, n) / runs)
+
+
+@dataclass
+class NeesConsistency:
+    """The consistency test over runs of one scenario and realism: the run-averaged horizontal NEES at
+    each ping valid in every run, and the share of those pings inside, below and above the band."""
+
+    runs: int
+    pings: int
+    band: tuple[float, float]
+    inside: float
+    below: float
+    above: float
+    mean: float
+    per_ping: list[float] = field(default_factory=list)
+
+
+def nees_consistency(runs: Sequence[Sequence[float | None]]) -> NeesConsistency | None:
+    """``runs``: per run, the horizontal NEES at each ping (None/NaN where its state was invalid), pings
+    in the same order in every run (a scenario's). The pings are those every run has and every run's
+    state was valid at; None with fewer than two runs or no such ping."""
+    import numpy as np
+
+    if len(runs) < 2:
+        return None
+    n = min(len(r) for r in runs)
+    a = np.array([[np.nan if v is None else float(v) for v in r[:n]] for r in runs], float)
+    ok = np.all(np.isfinite(a), axis=0)
+    if not ok.any():
+        return None
+    mean = a[:, ok].mean(axis=0)
+    lo, hi = nees_band(len(runs))
+    return NeesConsistency(
+        runs=len(runs),
+        pings=int(ok.sum()),
+        band=(lo, hi),
+        inside=float(((mean >= lo) & (mean <= hi)).mean()),
+        below=float((mean < lo).mean()),
+        above=float((mean > hi).mean()),
+        mean=float(mean.mean()),
+        per_ping=mean.tolist(),
+    )
+
+
+def _group_nees(out: Path, group: Sequence[dict[str, Any]]) -> NeesConsistency | None:
+    """The consistency test over the completed runs of a group, from each run's ``nav_nees.json``."""
+    runs = []
+    for r in group:
+        path = out / "runs" / str(r.get("run_id", "")) / "nav_nees.json"
+        if not _truthy(r.get("completed")) or not path.exists():
+            continue
+        try:
+            runs.append(json.loads(path.read_text())["value"])
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return nees_consistency(runs)
+
+
 def _fmt(v: float | int) -> str:
     return str(v) if isinstance(v, int) else f"{v:.4f}"
 
@@ -428,8 +498,10 @@ def _groups(rows: Sequence[dict[str, Any]]) -> dict[tuple[str, str], list[dict[s
     return groups
 
 
-def render_evaluation_report(rows: Sequence[dict[str, Any]]) -> str:
-    """report.md: an overview, then one table per scenario and realism (mean, worst, worst seed)."""
+def render_evaluation_report(rows: Sequence[dict[str, Any]], out: Path | None = None) -> str:
+    """report.md: an overview, then one table per scenario and realism (mean, worst, worst seed) and, with
+    ``out`` (the evaluation's folder, where each run left its per-ping NEES), the navigation's
+    consistency test over the group's runs."""
     groups = _groups(rows)
     n_done = sum(_truthy(r.get("completed")) for r in rows)
     lines = [
@@ -473,6 +545,16 @@ def render_evaluation_report(rows: Sequence[dict[str, Any]]) -> str:
         lines += ["", "| figure | mean | worst | worst seed | runs |", "|---|---|---|---|---|"]
         for s in stats:
             lines.append(f"| {s.label} | {s.mean:.4f} | {_fmt(s.worst)} | {s.worst_seed} | {s.runs} |")
+        c = _group_nees(out, group) if out is not None else None
+        if c is not None:
+            lines += [
+                "",
+                f"Navigation consistency over {c.runs} runs: the run-averaged horizontal NEES lies inside "
+                f"the two-sided 95 % chi-square band [{c.band[0]:.3f}, {c.band[1]:.3f}] at "
+                f"{100 * c.inside:.1f} % of the {c.pings} pings valid in every run (below "
+                f"{100 * c.below:.1f} %, above {100 * c.above:.1f} %; mean {c.mean:.3f}, 2 when the "
+                "covariance is honest).",
+            ]
     return "\n".join(lines) + "\n"
 
 
@@ -693,7 +775,7 @@ def run_evaluate(opts: EvaluateOptions) -> EvaluateResult:
                 rows[i] = row
                 done = finished()
                 write_results_csv(out / "results.csv", done)
-                (out / "report.md").write_text(render_evaluation_report(done))
+                (out / "report.md").write_text(render_evaluation_report(done, out))
             left = (time.monotonic() - t0) / k * (len(specs) - k)
             eta = f" (about {left / 60:.0f} min left)" if k < len(specs) and left >= 60 else ""
             _say(_progress_line(k, len(specs), row) + eta, opts.quiet)
@@ -705,7 +787,7 @@ def run_evaluate(opts: EvaluateOptions) -> EvaluateResult:
             if rows[i] is None and fut.done() and not fut.cancelled() and fut.exception() is None:
                 rows[i] = fut.result()
         write_results_csv(out / "results.csv", finished())
-        (out / "report.md").write_text(render_evaluation_report(finished()))
+        (out / "report.md").write_text(render_evaluation_report(finished(), out))
         raise
     finally:
         pool.shutdown(wait=True)

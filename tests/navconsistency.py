@@ -5,6 +5,8 @@ Tracking and Navigation*, 2001, §5.4.2): over ``N`` independent runs the normal
 squared of the horizontal position, ``ε_k = e_kᵀ P_k⁻¹ e_k`` (2 dof), averaged over the runs at each ping
 ``k``, times ``N``, is χ² with ``2N`` dof when the covariance is honest; the ping passes when the average
 lies inside the two-sided 95 % band ``[χ²_{2N}(0.025), χ²_{2N}(0.975)] / N`` ([1.22, 2.97] for 20 runs).
+The statistics are ``services.evaluate.nees_consistency``'s, which ``flsight evaluate`` reports from the
+services' own states; this is the navigation core alone, fed the simulator's sensors (seconds a run).
 
 Without position fixes the error at a ping is the dead-reckoned position (which starts at the
 navigator's origin at its first DVL sample) minus the true displacement from the truth at that sample's
@@ -22,19 +24,12 @@ import argparse
 import heapq
 
 import numpy as np
-from scipy import stats
 
+from services.evaluate import nees_consistency
 from services.navigation.core import Navigator, NavigatorConfig, NavInputError
 from services.sensor_bridge.sim.events import DvlSample, PositionFixSample
 from services.sensor_bridge.sim.simulation import Simulation
 from tests.simnav import feed, sensor_events
-
-
-def nees_band(runs: int, dof: int = 2, level: float = 0.95) -> tuple[float, float]:
-    """Two-sided ``level`` band of the run-averaged NEES over ``runs`` runs of ``dof`` dof."""
-    a = (1.0 - level) / 2.0
-    n = runs * dof
-    return float(stats.chi2.ppf(a, n) / runs), float(stats.chi2.ppf(1.0 - a, n) / runs)
 
 
 def run_nees(
@@ -94,25 +89,20 @@ def consistency(
     """Run-averaged NEES per ping over ``seeds`` and the fraction of pings inside the 95 % band."""
     runs = [run_nees(Simulation(scenario, seed=int(s), realism=preset), config, fixes) for s in seeds]
     n = min(len(r[0]) for r in runs)
-    final_percent = np.array([100.0 * r[1][n - 1] / r[2] for r in runs])
-    nees = np.stack([r[0][:n] for r in runs])
+    c = nees_consistency([r[0][:n].tolist() for r in runs])
     err = np.stack([r[1][:n] for r in runs])
-    ok = np.all(np.isfinite(nees), axis=0)  # pings valid in every run
-    mean = nees[:, ok].mean(axis=0)
-    lo, hi = nees_band(len(runs))
-    inside = (mean >= lo) & (mean <= hi)
     return {
-        "runs": len(runs),
-        "pings": int(ok.sum()),
-        "band": (lo, hi),
-        "fraction_inside": float(inside.mean()),
-        "below": float((mean < lo).mean()),
-        "above": float((mean > hi).mean()),
-        "mean_nees": float(mean.mean()),
-        "median_nees": float(np.median(mean)),
-        "mean_nees_per_ping": mean,
+        "runs": c.runs,
+        "pings": c.pings,
+        "band": c.band,
+        "fraction_inside": c.inside,
+        "below": c.below,
+        "above": c.above,
+        "mean_nees": c.mean,
+        "median_nees": float(np.median(c.per_ping)),
+        "mean_nees_per_ping": np.asarray(c.per_ping),
         "final_error_m": err[:, -1],
-        "final_error_percent_of_distance": final_percent,
+        "final_error_percent_of_distance": np.array([100.0 * r[1][n - 1] / r[2] for r in runs]),
     }
 
 

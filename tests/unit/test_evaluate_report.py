@@ -170,3 +170,21 @@ def test_report_and_csv_round_trip(tmp_path):
     overview = "| x | realistic | 4 | 3 | 0.0700 (seed 1) | n/a | 1 (seed 2) | 0.5000 (seed 2) |"
     assert overview in report.splitlines(), report
     assert "| y | harsh | 1 | 1 | n/a | n/a | 4 (seed 5) | n/a |" in report.splitlines()
+
+
+def test_report_has_the_navigation_consistency_of_the_runs_per_ping_nees(tmp_path):
+    """Each completed run left its per-ping NEES (nav_nees.json, as the demo writes it); the group's
+    line is the consistency test over them: here seeds 3, 1 and 2 at NEES 2 except ping 1 of seed 1 (no
+    valid state: left out) and ping 2, at 20 in every run (above the 3-run band [0.41, 4.82])."""
+    import json
+
+    for seed in (3, 1, 2, 9):
+        values = [2.0, None if seed == 1 else 2.0, 20.0, 2.0]
+        d = tmp_path / "runs" / f"x-realistic-s{seed}"
+        d.mkdir(parents=True)
+        (d / "nav_nees.json").write_text(json.dumps({"seq": [0, 1, 2, 3], "value": values}))
+    report = render_evaluation_report(ROWS, tmp_path)
+    line = next(x for x in report.splitlines() if x.startswith("Navigation consistency"))
+    assert "over 3 runs" in line and "[0.412, 4.816]" in line  # seed 9 did not complete: not counted
+    assert "at 66.7 % of the 3 pings valid in every run (below 0.0 %, above 33.3 %; mean 8.000" in line
+    assert "Navigation consistency" not in render_evaluation_report(ROWS)  # no folder: no runs' NEES

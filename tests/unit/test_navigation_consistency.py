@@ -19,12 +19,27 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.navconsistency import consistency, nees_band
+from services.evaluate import nees_band, nees_consistency
+from tests.navconsistency import consistency
 
 
 def test_the_band_is_the_chi_square_one():
     lo, hi = nees_band(20)
     assert lo == pytest.approx(24.433 / 20, rel=1e-4) and hi == pytest.approx(59.342 / 20, rel=1e-4)
+
+
+def test_consistency_of_honest_and_of_overconfident_runs():
+    """20 runs of χ²₂ draws (an honest covariance) pass at about 95 % of pings; the same errors against
+    a covariance half as large (NEES × 2) fail above the band; pings invalid in one run are left out."""
+    rng = np.random.default_rng(5)
+    honest = rng.chisquare(2, (20, 2000))
+    honest[3, :100] = np.nan
+    c = nees_consistency(honest.tolist())
+    assert c.runs == 20 and c.pings == 1900
+    assert 0.9 < c.inside < 0.99 and c.mean == pytest.approx(2.0, abs=0.05)
+    bold = nees_consistency((2 * honest).tolist())
+    assert bold.inside < 0.6 and bold.above > 0.4
+    assert nees_consistency(honest[:1].tolist()) is None
 
 
 def _report(r: dict) -> None:
