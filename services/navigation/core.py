@@ -2095,10 +2095,16 @@ class Navigator:
         dt = (t - k.t) * 1e-9
         # a step that ends without a velocity is a coast: the velocity drifts as coast_process_noise says
         q = None if z is not None else q_coast
+        R3 = np.asarray(R).reshape(3, 3)
         if z is None:
             f.predict(dt, np.asarray(g.interpolate_rotation_fast(k.R, R, 0.5)).reshape(3, 3), q)
+        elif not k.valid:
+            # back from no velocity: the step integrates nothing (v_in below is the node's zero), so its
+            # error is the whole unknown displacement, a coast at the unknown velocity; then the sample
+            f.predict(dt, np.asarray(g.interpolate_rotation_fast(k.R, R, 0.5)).reshape(3, 3))
+            f.measure(0.0, R3, R3, z, R_meas)
         else:
-            f.measure(dt, np.asarray(k.R).reshape(3, 3), np.asarray(R).reshape(3, 3), z, R_meas)
+            f.measure(dt, np.asarray(k.R).reshape(3, 3), R3, z, R_meas)
         t_good = k.t_good
         src = None
         start = None

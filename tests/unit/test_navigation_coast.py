@@ -135,3 +135,21 @@ def test_a_start_without_lock_puts_the_origin_at_the_first_velocity():
     assert np.all(np.diff(var) >= -1e-12) and var[-1] < 1e-6
     for t, s in zip(pings, states, strict=True):
         assert s.position_ned[0] == pytest.approx(max(t - 3.0, 0.0), abs=1e-6)
+
+
+def test_the_step_back_from_no_velocity_carries_the_whole_unknown_displacement():
+    """A short hold (2 s), then the DVL silent for 10 s, then lock again: the step from the last node
+    (velocity forgotten at the hold's end) to the new sample integrates nothing, so its position
+    variance grows by the whole step at max_speed_mps, (3 m/s × 8 s)² per axis, not by half of it as a
+    trapezoid with a measured end would say."""
+    cfg = NavigatorConfig(**QUIET, dvl_dropout_hold_s=2.0, max_speed_mps=3.0, max_position_sigma_m=100.0)
+    nav = Navigator(cfg)
+    for k in range(int(round(20.0 / 0.04)) + 1):
+        t = k * 0.04
+        ts = int(round(t * NS))
+        nav.add_attitude(ts, 0.0, 0.0, 0.0)
+        if k % 5 == 0 and not (5.0 < t < 15.0):
+            nav.add_dvl(ts, (1.0, 0.0, 0.0), True, frame="body")
+    before = nav.state_at(int(7.0 * NS)).position_cov[0, 0]  # the hold ran out at 7.0 s
+    after = nav.state_at(int(15.0 * NS)).position_cov[0, 0]
+    assert after - before == pytest.approx((3.0 * 8.0) ** 2, rel=1e-3)
