@@ -226,7 +226,7 @@ class VelocityFilter:
             A=tuple(A.ravel().tolist()),
             S=tuple(S.ravel().tolist()),
             C=tuple(C.ravel().tolist()),
-            vv=tuple(self._kf.P.ravel().tolist()),
+            vv=tuple(self.velocity_cov.ravel().tolist()),
             q=self.q if q is None else float(q),
         )
 
