@@ -194,6 +194,11 @@ class TriggerService(Service):
         self.objects = ObjectTracker(settings.objects)
         self.machine = ScenarioMachine(settings.scenario)
         self.nav: NavState | None = None
+        # the state navigation sent for each of the newest pings, and the one of the newest scan line's
+        # ping: an object's fallback down comes from the map's own time, not from however far navigation
+        # has run ahead of the mapper (the same lines then give the same triggers)
+        self.ping_nav: OrderedDict[int, NavState] = OrderedDict()
+        self.line_nav: NavState | None = None
         self.nav_first = FirstPerPing()  # a ping's first state is taken, its correction is not (publish_now)
         self.lines = 0
         self.evaluated_lines = 0
@@ -318,6 +323,8 @@ class TriggerService(Service):
         self.lines += 1
         self.last_update = time.monotonic()
         stamp = m.header.stamp_ns
+        if stamp >= self.line_stamp_ns:
+            self.line_nav = self.ping_nav.get(m.ping_seq, self.line_nav)
         self.line_stamp_ns = max(self.line_stamp_ns, stamp)
         period_ns = round(self.settings.update_period_s * 1e9)
         if self.next_eval_ns is None:
@@ -335,6 +342,10 @@ class TriggerService(Service):
         if m.valid and self.admit_stamp(stream, m.header.stamp_ns) is not None:
             self._judge_nav(m)
             self.nav = m
+            if m.ping_seq is not None:
+                self.ping_nav[m.ping_seq] = m
+                while len(self.ping_nav) > _NAV_PING_MEMORY:
+                    self.ping_nav.popitem(last=False)
             self._apply(self.machine.step(m.header.stamp_ns, m.position_ned_m, m.altitude_m))
 
     def _judge_nav(self, m: NavState) -> None:
@@ -465,10 +476,9 @@ class TriggerService(Service):
         cells = MapCells.from_grid(self.grid.cells(), self.grid.cell_size_m)
         stamp = self.line_stamp_ns or self.nav.header.stamp_ns  # the map's time: its newest scan line
         now = max(stamp, self.nav.header.stamp_ns)  # the state machine's clock never runs back
+        nav = self.line_nav or self.nav
         try:
-            events = self.objects.update(
-                cells, self.nav.position_ned_m, stamp, altitude_m=self.nav.altitude_m
-            )
+            events = self.objects.update(cells, nav.position_ned_m, stamp, altitude_m=nav.altitude_m)
         except TriggerInputError as exc:  # a map the core cannot look at (too large a span): said, not raised
             self.note_error(f"map_{type(exc).__name__}", str(exc))
             self.set_degraded("map", str(exc))
@@ -497,9 +507,10 @@ class TriggerService(Service):
         )
         cells = MapCells.from_grid(self.grid.cells(window.region_ne), c)
         stamp = self.line_stamp_ns
+        nav = self.line_nav or self.nav
         try:
             events = self.objects.raise_new(
-                cells, window, self.nav.position_ned_m, stamp, altitude_m=self.nav.altitude_m
+                cells, window, nav.position_ned_m, stamp, altitude_m=nav.altitude_m
             )
         except TriggerInputError as exc:  # as in evaluate(): said, not raised
             self.note_error(f"map_{type(exc).__name__}", str(exc))

@@ -5,7 +5,10 @@ to sonar frames (a ring: only the ping's stamp and seq matter here), feeds the c
 (:mod:`services.navigation.core`) and publishes the state of every ping. A ping is answered once every
 navigation stream has passed its stamp, so the state is *interpolated* between bracketing samples;
 a ping still waiting after ``hold_max_s`` is answered with what exists (extrapolated and flagged, or
-invalid) rather than held forever.
+invalid) rather than held forever. The depth and altimeter streams count while they speak (heard within
+``hold_max_s``): a state interpolates them too, and altimeter samples are fed once the chain has passed
+their stamp (their seafloor point hangs off the chain's position there), so the same streams give the
+same states whatever order their keys arrive in.
 
 With ``publish_now`` (on in ``deploy/vehicle.yaml``: a live consumer needs a state now, not when the
 DVL sample after the ping arrives, up to a DVL period later) a ping that navigation has not passed yet
@@ -167,6 +170,13 @@ class NavigationService(Service):
         self.invalid_states: Counter[str] = Counter()
         self.latest_depth = -1
         self.latest = {"attitude": -1, "dvl": -1, "velocity": -1, "position": -1}
+        # altimeter samples held until the chain, attitude and depth have passed them: (stamp, message,
+        # wall time received); the altimeter's seafloor point is placed with the chain's position there
+        self.pending_altitude: deque[tuple[int, Altitude, float]] = deque()
+        self.latest_altitude = -1  # newest altimeter stamp fed to the core
+        # depth and altimeter streams -> (newest stamp received, wall time): a ping waits for those that
+        # speak (heard within hold_max_s) to pass its stamp, since its state interpolates them
+        self.aux_heard: dict[str, tuple[int, float]] = {}
         self.out_seq = 0
         self.store: NavStateStore | None = None
         self.state_writes = 0
@@ -456,13 +466,26 @@ class NavigationService(Service):
             if self.settings.publish_on_dvl:  # answered once depth, if any, has reached the stamp too
                 self.pending_track.append((m.header.stamp_ns, time.monotonic()))
 
+    def _heard(self, stream: str, stamp_ns: int) -> None:
+        heard = self.aux_heard.get(stream)
+        self.aux_heard[stream] = (max(stamp_ns, heard[0]) if heard else stamp_ns, time.monotonic())
+
     def on_depth(self, m: Depth, key: str) -> None:
+        self._heard("depth", m.header.stamp_ns)
         if self._feed(self.core.add_depth, m.header.stamp_ns, m.depth_m):
             self.latest_depth = max(self.latest_depth, m.header.stamp_ns)
         self.release()
 
     def on_altitude(self, m: Altitude, key: str) -> None:
-        self._feed(self.core.add_altitude, m.header.stamp_ns, m.altitude_m, m.sigma_m or None)
+        # fed once the chain has passed its stamp: the altimeter's seafloor point hangs off the chain's
+        # position there, interpolated then rather than extrapolated from whatever had arrived
+        self._heard("altitude", m.header.stamp_ns)
+        self.pending_altitude.append((m.header.stamp_ns, m, time.monotonic()))
+        self.release()
+
+    def _speaks(self, stream: str, now: float) -> bool:
+        heard = self.aux_heard.get(stream)
+        return heard is not None and now - heard[1] < self.settings.hold_max_s
 
     def on_frame(self, m: SonarFrame, key: str) -> None:
         self.pending.append([m.header.stamp_ns, m.header.seq, time.monotonic(), False])
@@ -502,6 +525,20 @@ class NavigationService(Service):
         # navigation has passed a stamp when attitude and the chain (whichever stream moved it) have
         chain = max(self.latest["dvl"], self.latest["velocity"], self.latest["position"])
         horizon = min(self.latest["attitude"], chain)
+        # a state interpolates depth and altitude too: while their sensors speak, it waits for them, so
+        # the same streams give the same states whatever order the keys arrive in
+        if self._speaks("depth", now):
+            horizon = min(horizon, self.latest_depth)
+        altitude_horizon = horizon
+        while self.pending_altitude:
+            stamp, m, received = self.pending_altitude[0]
+            if stamp > altitude_horizon and now - received < hold:
+                break
+            self.pending_altitude.popleft()
+            self._feed(self.core.add_altitude, stamp, m.altitude_m, m.sigma_m or None)
+            self.latest_altitude = max(self.latest_altitude, stamp)  # passed, taken or not
+        if self._speaks("altitude", now):
+            horizon = min(horizon, self.latest_altitude)
         while self.pending:
             stamp, seq, received, _ = self.pending[0]
             if stamp > horizon and now - received < self.settings.hold_max_s:

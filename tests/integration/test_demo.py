@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from services.demo import DemoOptions, run_demo
+from services.seafloor_mapper.store import MapStore
 
 pytestmark = pytest.mark.integration
 
@@ -21,6 +23,14 @@ def test_demo_is_complete_and_reproducible(tmp_path):
         assert s["navigation"]["valid_states"] == 368
         assert s["navigation"]["final_error_percent_of_distance"] < 0.5
     assert a["navigation"] == b["navigation"] and a["objects"] == b["objects"]
+    # the map itself, point for point: each ping's state interpolates every navigation stream (depth and
+    # altimeter included) whatever order the keys arrived in, so the same streams give the same map
+    maps = []
+    for run in ("a", "b"):
+        with MapStore(tmp_path / run / "map.sqlite") as store:
+            maps.append(store.points("all"))
+    for x, y in zip(*maps, strict=True):
+        assert np.array_equal(np.asarray(x), np.asarray(y))
     # the default world is realistic, and the report says which errors this seed injected
     assert a["realism"]["preset"] == "realistic" and a["injected_errors"] == b["injected_errors"]
     assert a["injected_errors"]["tilt_error_deg"] != 0.0

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from schemas import Attitude, DvlVelocity, NavState, SonarFrame, decode, encode, encoding_of
+from schemas import Altitude, Attitude, Depth, DvlVelocity, NavState, SonarFrame, decode, encode, encoding_of
 from schemas.codec import encode_tree
 from tests.integration.conftest import wait_until
 from tests.simnav import bus_messages, straight_run
@@ -474,3 +474,66 @@ def test_an_aris_recording_through_the_bridge_is_navigated_from_its_own_speed_an
     assert st["source.velocity.accepted"] == 90 and st["source.velocity.rejected"] == 0
     assert st["source.position.accepted"] >= 5 and st["source.position.rejected"] == 0
     assert st["velocity_source.velocity"] == 1.0 and st["origin.from_fix"] == 1.0
+
+
+def _leg_with_depth_and_altimeter(n_pings: int) -> list[tuple[int, str, object]]:
+    """(stamp, topic, message) of a leg north at 1 m/s over a floor shoaling 1 cm per metre: attitude 20 Hz,
+    a DVL 5 Hz without beam ranges (the altitude is the altimeter's), depth and altimeter 10 Hz, both
+    changing along the leg so that which samples a state was interpolated from shows; pings 2 Hz."""
+    out = []
+    for i in range(0, n_pings * 10 + 20):
+        t = T0 + i * 50_000_000
+        att = Attitude.build(t, i, "test", roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0)
+        out.append((t, "nav/attitude", att))
+    for i in range(0, n_pings * 3 + 6):
+        t = T0 + i * 200_000_000
+        dvl = DvlVelocity.build(
+            t, i, "test",
+            velocity_mps=np.array([1.0, 0.0, 0.0]), velocity_frame="body",
+            velocity_covariance=np.eye(3) * 1e-4, bottom_lock=True, num_good_beams=4,
+            beam_ranges_m=np.full(4, np.nan), beam_unit_vectors=np.tile([0.5, 0, 0.866], (4, 1)),
+            sound_speed_mps=1500.0,
+        )  # fmt: skip
+        out.append((t, "nav/dvl", dvl))
+    for i in range(0, n_pings * 5 + 10):
+        t = T0 + i * 100_000_000
+        s = i * 0.1  # north (m)
+        depth = 20.0 + 0.05 * np.sin(s)  # a vehicle that heaves a little
+        out.append((t, "nav/depth", Depth.build(t, i, "test", depth_m=depth, sigma_m=0.01)))
+        floor = 25.0 - 0.01 * s
+        alt = Altitude.build(t + 1, i, "test", altitude_m=floor - depth, sensor="altimeter")
+        out.append((t + 1, "nav/altitude", alt))
+    for i in range(1, n_pings + 1):
+        t = T0 + i * 500_000_000 + 30_000_000
+        out.append((t, "sonar/frame", _frame(t, i - 1)))
+    return out
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 0.35])
+def test_the_state_of_a_ping_does_not_depend_on_when_depth_and_altitude_arrive(
+    bus, start_service, tmp_path, lag_s
+):
+    """Zenoh keeps one key's order, not the order across keys: depth and altimeter samples may reach
+    navigation after the DVL and the frame stamped after them. A ping's state interpolates depth and
+    altitude at its stamp, so it waits for the sensors that speak to pass it: with those streams sent in
+    stamp order, or each sample held back behind everything stamped up to ``lag_s`` after it, every ping
+    gets the same depth and altitude, the ones interpolated at its stamp."""
+    start_service("navigation", f"state_path:{tmp_path / 'nav.sqlite'}", "hold_max_s:3")
+    states, sub = _collect_states(bus)
+    n = 8
+    events = _leg_with_depth_and_altimeter(n)
+    late = {"nav/depth", "nav/altitude"}
+    order = sorted(events, key=lambda e: e[0] + (int(lag_s * 1e9) if e[1] in late else 0))
+    _publish(bus.session, bus.keys, [(topic, m) for _, topic, m in order])
+    wait_until(lambda: len(states) == n, 30, f"{n} nav states")
+    sub.undeclare()
+    depth = {m.header.stamp_ns: m.depth_m for _, topic, m in events if topic == "nav/depth"}
+    stamps = np.array(sorted(depth))
+    for seq, s in sorted(states.items()):
+        t = s.header.stamp_ns
+        assert s.valid and not s.extrapolated, (seq, s.invalid_reason)
+        expect = np.interp(t, stamps, [depth[k] for k in stamps])  # between the two samples around t
+        assert s.position_ned_m[2] == pytest.approx(expect, abs=1e-6), (seq, lag_s)
+        north = (t - T0) * 1e-9
+        assert s.altitude_m == pytest.approx(25.0 - 0.01 * north - expect, abs=0.02), (seq, lag_s)
+    print({seq: (round(s.position_ned_m[2], 6), round(s.altitude_m, 6)) for seq, s in sorted(states.items())})
