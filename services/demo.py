@@ -130,6 +130,9 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     nees = summary["navigation"].pop("nees", None)  # per ping: for flsight evaluate, not the summary
     if nees is not None:
         (out / "nav_nees.json").write_text(json.dumps(nees) + "\n")
+    if rec.health.get("navigation") is not None:  # pings answered at hold_max_s, before navigation passed
+        held = rec.health["navigation"].stats.get("states.held_out")
+        summary["navigation"]["held_out_states"] = None if held is None else int(held)
     summary["realism"] = world.realism.as_dict()
     summary["injected_errors"] = world.errors.as_dict()
     if "seafloor_mapper" in launcher.children and db_path.exists():

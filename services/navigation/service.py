@@ -159,6 +159,7 @@ class NavigationService(Service):
         self.pending: deque[list] = deque()
         self.early_states = 0  # extrapolated states sent at once (publish_now)
         self.final_states = 0  # states sent once navigation passed the ping (or at hold_max_s)
+        self.held_out_states = 0  # of those, sent at hold_max_s with navigation not yet past the ping
         # chain inputs (DVL, GroundVelocity, PositionFix) in stamp order: [stamp, stream order, arrival
         # number, stream, message, wall time received]
         self.pending_chain: list[tuple] = []
@@ -296,6 +297,8 @@ class NavigationService(Service):
           published per source.
         * ``origin.known`` (1/0), ``origin.from_fix`` (1/0: the first fix set it, not the settings),
           ``origin.lat_deg``, ``origin.lon_deg`` (only when known); ``fixes.reanchored``.
+        * ``states.early``, ``states.final``; ``states.held_out``: final states sent at ``hold_max_s`` before
+          navigation had passed the ping (a sensor behind, a stalled feed), with what existed then.
         """
         h = super().health()
         core = self.core
@@ -328,6 +331,7 @@ class NavigationService(Service):
             "state.write_errors": float(self.state_write_errors),
             "states.early": float(self.early_states),
             "states.final": float(self.final_states),
+            "states.held_out": float(self.held_out_states),
         }
         out = self.core.resume_outcome
         stats["resume.resumed"] = 1.0 if out is not None and out.resumed else 0.0
@@ -546,6 +550,7 @@ class NavigationService(Service):
             self.pending.popleft()
             self.publish_state(stamp, seq)
             self.final_states += 1
+            self.held_out_states += stamp > horizon
         if self.settings.publish_now:
             for item in self.pending:  # not passed yet: the extrapolation now, the correction later
                 if not item[3]:

@@ -6,7 +6,10 @@ each on its own key, stamped with the measurement time. Pacing:
 * ``realtime`` — paced to the wall clock (times ``speed``); lagging consumers shed sonar frames.
 * ``lockstep`` — reproducible runs: frame ``k`` is published only once every consumer named in
   ``pace_on`` has answered frame ``k - window`` (seen from the ``ping_seq`` of its per-ping output or
-  from its health), so no consumer sheds a frame and the same seed gives the same report.
+  from its health), so no consumer sheds a frame and the same seed gives the same report. While a frame
+  waits for its turn, the other topics' messages stamped at most ``lockstep_lead_s`` after it go out:
+  navigation answers a ping once every sensor that speaks has passed its stamp, and a sensor slower than
+  ``window`` frames (a 4 Hz altimeter, 20 Hz pings) would otherwise hold every ping for ``hold_max_s``.
 * ``asap`` — as fast as possible (benchmarks).
 
 When the source is exhausted the bridge stays up, idle, with ``state = 'finished'`` in its health.
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from typing import Any, Literal
 
@@ -99,6 +103,14 @@ class BridgeSettings(ServiceSettings):
         description="Lockstep consumers: service name -> its per-ping output topic (carries ping_seq).",
     )
     lockstep_window: int = Field(4, ge=1, le=1000, description="Frames a lockstep bridge may run ahead.")
+    lockstep_lead_s: float = Field(
+        2.0,
+        ge=0,
+        le=60,
+        description="Lockstep: the other sensors' samples go out up to this long (s of measurement time) "
+        "ahead of a frame waiting for its turn, so a ping whose state interpolates a slow sensor (a 4 Hz "
+        "altimeter behind 20 Hz pings) finds the sample after it without waiting for frames held back.",
+    )
     pace_stall_s: float = Field(
         5.0, gt=0, description="Lockstep: continue after waiting this long (counted)."
     )
@@ -259,6 +271,26 @@ class BridgeService(Service):
                     return
                 self._pace.wait(min(left, 0.05))
 
+    def _turn_ready(self, seq: int) -> bool:
+        need = seq - self.settings.lockstep_window
+        with self._pace:
+            return all(self._progress.get(s, self.seq_base - 1) >= need for s in self.settings.pace_on)
+
+    def _release_frames(self, held: deque, block: bool, count: int | None = None) -> None:
+        """Publish the held lockstep frames in order: those whose turn has come (``block`` False), or
+        waiting for each turn (``block``; at most ``count`` of them)."""
+        done = 0
+        while held and (count is None or done < count) and not self.stop_event.is_set():
+            seq, _, msg = held[0]
+            if block:
+                self._wait_turn(seq)
+            elif not self._turn_ready(seq):
+                return
+            held.popleft()
+            self.pubs["sonar/frame"].put(msg, seq=seq)
+            self.published_frames += 1
+            done += 1
+
     def _produce(self) -> None:
         try:
             if self.settings.rate == "lockstep":
@@ -275,6 +307,9 @@ class BridgeService(Service):
             t0_wall = time.monotonic()
             t0_stamp: int | None = None
             events: Iterator[tuple[str, Message]] = self.source.messages()
+            lockstep = self.settings.rate == "lockstep"
+            lead_ns = round(self.settings.lockstep_lead_s * 1e9)
+            held: deque[tuple[int, int, Message]] = deque()  # lockstep frames waiting: (seq, stamp, msg)
             for topic, msg in events:
                 if self.stop_event.is_set():
                     return
@@ -290,11 +325,17 @@ class BridgeService(Service):
                     if delay > 0 and self.stop_event.wait(delay):
                         return
                 seq = self.seq_base + msg.header.seq  # every key's numbers start at the base
-                if topic == "sonar/frame" and self.settings.rate == "lockstep":
-                    self._wait_turn(seq)
+                if lockstep:
+                    if topic == "sonar/frame":
+                        held.append((seq, stamp, msg))
+                        self._release_frames(held, block=False)
+                        continue
+                    while held and stamp > held[0][1] + lead_ns:  # past the lead: the frame goes first
+                        self._release_frames(held, block=True, count=1)
                 self.pubs[topic].put(msg, seq=seq)
                 if topic == "sonar/frame":
                     self.published_frames += 1
+            self._release_frames(held, block=True)
         except (ReaderError, DecodeError) as exc:  # a damaged file: one line naming it, no traceback
             self.source_error = exc  # a reader's names the file, the byte offset and the reason
             self.handler_errors += 1
