@@ -371,6 +371,8 @@ def run_lockstep(
                     n: watch.health[n].last_input_seq.get(keys.sonar_frame, -1) if n in watch.health else -1
                     for n in consumers
                 }
+                # a frame seen may still wait for its state (the tracker's and mapper's figures lack it)
+                waiting = sum(h.stats.get("frames_waiting_for_state", 0.0) for h in watch.health.values())
                 n_nav = len(watch.nav)
             if on_tick is not None:
                 on_tick(watch)
@@ -387,11 +389,12 @@ def run_lockstep(
             if done_bridge:
                 # the grace runs from the last progress any consumer made: a trigger working through a
                 # long dive's scan lines after the bridge finished is slow, not stuck
-                now_progress = (tuple(seen.values()), n_nav, watch.trigger_progress())
+                now_progress = (tuple(seen.values()), waiting, n_nav, watch.trigger_progress())
                 if now_progress != last_progress:
                     last_progress, finished_at = now_progress, time.monotonic()
                 caught_up = (
                     all(s >= published - 1 for s in seen.values())
+                    and waiting == 0
                     and ("navigation" not in consumers or n_nav >= published)
                     and ("detection_trigger" not in launcher.children or watch.trigger_caught_up())
                 )

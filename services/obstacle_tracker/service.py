@@ -336,6 +336,7 @@ class TrackerService(Service):
             "tracks_confirmed": float(len(self.confirmed_ids)),
             "alerts": float(self.out_seq["alert"] - self.seq_base),
             "nav_later_states": float(self.join.later_states),
+            "frames_waiting_for_state": float(self.join.waiting[0]),  # a run's end waits for none
             "pings_nav_coasting": float(self.nav_pings["coasting"]),
             "pings_nav_position_invalid": float(self.nav_pings["position_invalid"]),
             "pings_nav_fallback": float(self.nav_pings["fallback"]),

@@ -565,6 +565,7 @@ class MapperService(Service):
             "frames": float(self.frames),
             "rejected_frames": float(self.rejected_frames),
             "nav_later_states": float(self.join.later_states),
+            "frames_waiting_for_state": float(self.join.waiting[0]),  # a run's end waits for none
             "sonars_without_pattern": float(len(self.unknown_patterns)),
             "altitude_sigma_unknown": float(self.altitude_sigma_unknown),
             "pings_on_plane": float(self.pings_on_plane),
