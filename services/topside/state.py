@@ -406,6 +406,7 @@ class FleetState:
             if nav is None
             else {
                 "valid": nav.valid,
+                "invalid_reason": nav.invalid_reason,
                 "north_m": round(float(nav.position_ned_m[0]), 2),
                 "east_m": round(float(nav.position_ned_m[1]), 2),
                 "depth_m": round(float(nav.position_ned_m[2]), 2),

@@ -107,11 +107,25 @@ def test_dashboard_shows_the_vehicle_and_takes_an_operators_decision(bus, start_
                 "the vehicle's status of the acknowledged trigger",
             )
 
+            # the operator's navigation reset (after a restart without state), confirmed in a dialog: it
+            # reaches navigation, signed by the identity navigation admits (with valid navigation it
+            # changes nothing, as the dialog says)
+            cmds = bus.latest_health("navigation").messages_in.get(cmd_key, 0)
+            page.once("dialog", lambda d: d.accept() if "navigation" in d.message else d.dismiss())
+            page.get_by_test_id("reset-nav-auv1").click()
+            wait_until(
+                lambda: (h := bus.latest_health("navigation")) and h.messages_in.get(cmd_key, 0) > cmds,
+                5,
+                "navigation receiving the operator's reset",
+            )
+            assert "operator_identity" not in bus.latest_health("navigation").rejected
+
             # a watcher sees the same trigger but has no buttons, and its command is refused
             page.goto(watcher.url)
             page.get_by_test_id(f"trigger-auv1-{trigger_id}").wait_for(timeout=15_000)
             assert page.get_by_test_id("role").inner_text().startswith("watcher")
-            assert page.locator("[data-testid^='ack-'], [data-testid^='veto-']").count() == 0
+            buttons = "[data-testid^='ack-'], [data-testid^='veto-'], [data-testid^='reset-nav-']"
+            assert page.locator(buttons).count() == 0
             veto = {"vehicle_id": "auv1", "action": "veto", "trigger_id": trigger_id}
             status, body = post_json(watcher.url + "api/command", veto)  # logged in, as its page would be
             assert status == 403 and "watch" in body["error"]
