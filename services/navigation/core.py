@@ -189,8 +189,10 @@ class NavigatorConfig(BaseModel):
         description="A state whose horizontal position 1-σ (m, the worse axis) exceeds this is invalid "
         "(invalid_reason 'position_sigma'): 'valid' means the position is known this well, not that a "
         "sensor spoke recently. A coarse bound (a restart's gap of up to 8 s at resume_speed_bound_mps "
-        "stays valid; a clock resynchronisation, 25 m, does not): consumers with tighter needs (the "
-        "mapper's cells, the trigger's objects) compare position_cov with their own limit.",
+        "stays valid; a clock resynchronisation, 25 m, does not). Consumers with tighter needs set their "
+        "own limits, on what they depend on: the mapper and the trigger on NavState.coast_sigma_m (the "
+        "error accrued since velocity was last measured; the absolute σ grows with distance while a map "
+        "stays locally consistent) and altitude_sigma_m; the tracker weighs its flow by the velocity's σ.",
     )
     aux_tolerance_s: float = Field(
         1.0, gt=0, description="Depth and altitude samples further than this (s) from a ping are not used."
