@@ -317,6 +317,8 @@ def tracker_results(stats: dict[str, float]) -> dict[str, Any]:
             "p95": get("flow_difference_px.p95"),
             "n": int(stats.get("flow_difference_px.n", 0)),
         },
+        # frames given up waiting for their state (the join overflowed): pings the figures lack
+        "frames_without_state": int(stats.get("frames_without_state", 0)),
     }
 
 

@@ -298,7 +298,8 @@ class NavigationService(Service):
         * ``origin.known`` (1/0), ``origin.from_fix`` (1/0: the first fix set it, not the settings),
           ``origin.lat_deg``, ``origin.lon_deg`` (only when known); ``fixes.reanchored``.
         * ``states.early``, ``states.final``; ``states.held_out``: final states sent at ``hold_max_s`` before
-          navigation had passed the ping (a sensor behind, a stalled feed), with what existed then.
+          navigation had passed the ping (a sensor behind, a stalled feed), with what existed then;
+          ``frames_waiting_for_state``: pings not answered yet (a lockstep bridge paces on it).
         """
         h = super().health()
         core = self.core
@@ -332,6 +333,7 @@ class NavigationService(Service):
             "states.early": float(self.early_states),
             "states.final": float(self.final_states),
             "states.held_out": float(self.held_out_states),
+            "frames_waiting_for_state": float(len(self.pending)),  # pings navigation has not passed yet
         }
         out = self.core.resume_outcome
         stats["resume.resumed"] = 1.0 if out is not None and out.resumed else 0.0

@@ -337,6 +337,7 @@ class TrackerService(Service):
             "alerts": float(self.out_seq["alert"] - self.seq_base),
             "nav_later_states": float(self.join.later_states),
             "frames_waiting_for_state": float(self.join.waiting[0]),  # a run's end waits for none
+            "frames_without_state": float(self.join.frames_without_state),  # given up: the join overflowed
             "pings_nav_coasting": float(self.nav_pings["coasting"]),
             "pings_nav_position_invalid": float(self.nav_pings["position_invalid"]),
             "pings_nav_fallback": float(self.nav_pings["fallback"]),

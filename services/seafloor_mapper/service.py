@@ -566,6 +566,7 @@ class MapperService(Service):
             "rejected_frames": float(self.rejected_frames),
             "nav_later_states": float(self.join.later_states),
             "frames_waiting_for_state": float(self.join.waiting[0]),  # a run's end waits for none
+            "frames_without_state": float(self.join.frames_without_state),  # given up: the join overflowed
             "sonars_without_pattern": float(len(self.unknown_patterns)),
             "altitude_sigma_unknown": float(self.altitude_sigma_unknown),
             "pings_on_plane": float(self.pings_on_plane),

@@ -6,7 +6,8 @@ each on its own key, stamped with the measurement time. Pacing:
 * ``realtime`` — paced to the wall clock (times ``speed``); lagging consumers shed sonar frames.
 * ``lockstep`` — reproducible runs: frame ``k`` is published only once every consumer named in
   ``pace_on`` has answered frame ``k - window`` (seen from the ``ping_seq`` of its per-ping output or
-  from its health), so no consumer sheds a frame and the same seed gives the same report. While a frame
+  from its health, while it holds no frame waiting for its state), so no consumer sheds a frame and the
+  same seed gives the same report. While a frame
   waits for its turn, the other topics' messages stamped at most ``lockstep_lead_s`` after it go out:
   navigation answers a ping once every sensor that speaks has passed its stamp, and a sensor slower than
   ``window`` frames (a 4 Hz altimeter, 20 Hz pings) would otherwise hold every ping for ``hold_max_s``.
@@ -180,10 +181,7 @@ class BridgeService(Service):
             for service, topic in self.settings.pace_on.items():
                 self.subscribe(topic, lambda m, k, s=service: self._advance(s, m.ping_seq), Fifo())
                 self.subscribe_key(
-                    self.keys.status(service),
-                    Health,
-                    lambda m, k, s=service: self._advance(s, m.last_input_seq.get(self.keys.sonar_frame, -1)),
-                    Fifo(),
+                    self.keys.status(service), Health, lambda m, k, s=service: self._heard_done(s, m), Fifo()
                 )
         if self.settings.rate == "lockstep" or self.restarts:
             self._watch_liveliness()
@@ -238,6 +236,14 @@ class BridgeService(Service):
                 self._pace.wait(min(left, 0.05))
             newest = max(self._heard.values(), default=-1)
         return newest if newest >= 0 else None
+
+    def _heard_done(self, service: str, m: Health) -> None:
+        """A lockstep consumer's health: the newest frame it took counts as answered only while it holds
+        no frame waiting for its state (``frames_waiting_for_state``), so the pace follows what consumers
+        have done with frames, not what they have received (a tracker behind navigation would otherwise
+        gather frames until its join gives them up). A frame refused outright leaves nothing waiting."""
+        if m.stats.get("frames_waiting_for_state", 0.0) == 0.0:
+            self._advance(service, m.last_input_seq.get(self.keys.sonar_frame, -1))
 
     def _advance(self, service: str, seq: int) -> None:
         with self._pace:

@@ -4,8 +4,9 @@ after it has arrived; a bridge holding that sample back behind frames waiting fo
 0.1 s at 40 Hz) left navigation to answer at ``hold_max_s`` with what it had (48 of 240 pings in one run,
 none in another: wall-clock dependent), and the tracker's figures no longer matched a replay of the same
 pings. With the other sensors' samples running up to ``lockstep_lead_s`` ahead of a held frame, every
-ping is answered once navigation has passed it, and the run ends only when no consumer still holds a
-frame waiting for its state."""
+ping is answered once navigation has passed it. The bridge counts a consumer's health as an answer only
+while it holds no frame waiting for its state (under load the tracker's join overflowed otherwise), and
+the run ends only when none does."""
 
 from __future__ import annotations
 
@@ -44,6 +45,9 @@ def test_a_40_hz_sonar_runs_in_lockstep_without_waiting_out_navigation(tmp_path)
     assert nav["states"] == 160 and nav["extrapolated_states"] == 0
     # no ping answered at hold_max_s: each state is the interpolation navigation had passed
     assert nav["held_out_states"] == 0, nav
+    # no frame given up waiting for its state: the bridge paces on what the tracker has done with frames,
+    # not on what it has received (under load its join overflowed: 2-4 frames in 3 of 4 runs)
+    assert s["tracker"]["frames_without_state"] == 0, s["tracker"]
     # the live tracker did what a replay of the same frames and states does (its figures include the
     # last pings: the run waited for them)
     assert s["tracker"]["replay"]["matches_live"], s["tracker"]["replay"]
