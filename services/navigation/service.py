@@ -159,7 +159,7 @@ class NavigationService(Service):
         self.pending: deque[list] = deque()
         self.early_states = 0  # extrapolated states sent at once (publish_now)
         self.final_states = 0  # states sent once navigation passed the ping (or at hold_max_s)
-        self.held_out_states = 0  # of those, sent once the ping had waited hold_max_s
+        self.held_out_states = 0  # of those, sent at hold_max_s with navigation not yet past the ping
         # chain inputs (DVL, GroundVelocity, PositionFix) in stamp order: [stamp, stream order, arrival
         # number, stream, message, wall time received]
         self.pending_chain: list[tuple] = []
@@ -175,9 +175,9 @@ class NavigationService(Service):
         # wall time received); the altimeter's seafloor point is placed with the chain's position there
         self.pending_altitude: deque[tuple[int, Altitude, float]] = deque()
         self.latest_altitude = -1  # newest altimeter stamp fed to the core
-        # depth and altimeter streams -> wall time of their last usable sample: a ping waits for those that
+        # depth and altimeter streams -> (newest stamp received, wall time): a ping waits for those that
         # speak (heard within hold_max_s) to pass its stamp, since its state interpolates them
-        self.aux_heard: dict[str, float] = {}
+        self.aux_heard: dict[str, tuple[int, float]] = {}
         self.out_seq = 0
         self.store: NavStateStore | None = None
         self.state_writes = 0
@@ -297,8 +297,8 @@ class NavigationService(Service):
           published per source.
         * ``origin.known`` (1/0), ``origin.from_fix`` (1/0: the first fix set it, not the settings),
           ``origin.lat_deg``, ``origin.lon_deg`` (only when known); ``fixes.reanchored``.
-        * ``states.early``, ``states.final``; ``states.held_out``: final states sent once the ping had waited
-          ``hold_max_s`` (a sensor behind, a stalled feed, one gone quiet), with what existed then;
+        * ``states.early``, ``states.final``; ``states.held_out``: final states sent at ``hold_max_s`` before
+          navigation had passed the ping (a sensor behind, a stalled feed), with what existed then;
           ``frames_waiting_for_state``: pings not answered yet (a lockstep bridge paces on it).
         """
         h = super().health()
@@ -472,24 +472,26 @@ class NavigationService(Service):
             if self.settings.publish_on_dvl:  # answered once depth, if any, has reached the stamp too
                 self.pending_track.append((m.header.stamp_ns, time.monotonic()))
 
+    def _heard(self, stream: str, stamp_ns: int) -> None:
+        heard = self.aux_heard.get(stream)
+        self.aux_heard[stream] = (max(stamp_ns, heard[0]) if heard else stamp_ns, time.monotonic())
+
     def on_depth(self, m: Depth, key: str) -> None:
-        # heard only when taken: a depth sensor whose every reading the core refuses moves no stamp a
-        # ping could wait for, so it must not hold the pings up for hold_max_s each
+        self._heard("depth", m.header.stamp_ns)
         if self._feed(self.core.add_depth, m.header.stamp_ns, m.depth_m):
             self.latest_depth = max(self.latest_depth, m.header.stamp_ns)
-            self.aux_heard["depth"] = time.monotonic()
         self.release()
 
     def on_altitude(self, m: Altitude, key: str) -> None:
         # fed once the chain has passed its stamp: the altimeter's seafloor point hangs off the chain's
         # position there, interpolated then rather than extrapolated from whatever had arrived
-        self.aux_heard["altitude"] = time.monotonic()  # a refused reading still passes (release)
+        self._heard("altitude", m.header.stamp_ns)
         self.pending_altitude.append((m.header.stamp_ns, m, time.monotonic()))
         self.release()
 
     def _speaks(self, stream: str, now: float) -> bool:
         heard = self.aux_heard.get(stream)
-        return heard is not None and now - heard < self.settings.hold_max_s
+        return heard is not None and now - heard[1] < self.settings.hold_max_s
 
     def on_frame(self, m: SonarFrame, key: str) -> None:
         self.pending.append([m.header.stamp_ns, m.header.seq, time.monotonic(), False])
@@ -550,9 +552,7 @@ class NavigationService(Service):
             self.pending.popleft()
             self.publish_state(stamp, seq)
             self.final_states += 1
-            # waited out: navigation had not passed it, or passed it only once a stream it waited for fell
-            # silent for hold_max_s
-            self.held_out_states += now - received >= hold
+            self.held_out_states += stamp > horizon
         if self.settings.publish_now:
             for item in self.pending:  # not passed yet: the extrapolation now, the correction later
                 if not item[3]:

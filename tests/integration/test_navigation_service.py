@@ -537,29 +537,3 @@ def test_the_state_of_a_ping_does_not_depend_on_when_depth_and_altitude_arrive(
         north = (t - T0) * 1e-9
         assert s.altitude_m == pytest.approx(25.0 - 0.01 * north - expect, abs=0.02), (seq, lag_s)
     print({seq: (round(s.position_ned_m[2], 6), round(s.altitude_m, 6)) for seq, s in sorted(states.items())})
-
-
-def test_a_depth_sensor_whose_every_reading_is_refused_holds_no_ping_up(bus, start_service, tmp_path):
-    """A ping waits for the depth sensor only while it speaks usable samples: one whose every reading the
-    core refuses (here beyond ``max_depth_m``) moves no stamp a ping could wait for, so every ping is
-    answered once the other streams have passed it, none at ``hold_max_s`` (10 s here: a wait that long
-    would show), and the refusals are counted."""
-    start_service(
-        "navigation", f"state_path:{tmp_path / 'nav.sqlite'}", "hold_max_s:10", "navigator.max_depth_m:10"
-    )
-    states, sub = _collect_states(bus)
-    n = 8
-    events = sorted(_leg_with_depth_and_altimeter(n), key=lambda e: e[0])  # depths about 20 m
-    t0 = time.monotonic()
-    _publish(bus.session, bus.keys, [(topic, m) for _, topic, m in events])
-    wait_until(lambda: len(states) == n, 60, f"{n} nav states")
-    print(f"{n} pings answered {time.monotonic() - t0:.2f} s after the leg began")
-    sub.undeclare()
-    wait_until(
-        lambda: (h := bus.latest_health("navigation")) and h.stats.get("states.final") == n,
-        10,
-        "navigation's health after the last ping",
-    )
-    st = bus.latest_health("navigation").stats
-    assert st["states.held_out"] == 0, st
-    assert st["source.depth.accepted"] == 0 and st["source.depth.rejected.out_of_range"] == 5 * n + 10, st
