@@ -62,6 +62,7 @@ __all__ = [
     "ray_direction_derivatives",
     "elevation_on_plane",
     "sonar_polar_jacobian",
+    "height_sigma",
 ]
 
 
@@ -584,6 +585,68 @@ def elevation_on_plane(range_m, azimuth, R_world_sonar, depth_below_sonar_m):
     e = wrap_angle(e_steep - np.arccos(np.clip(np.where(valid, c, 0.0), -1.0, 1.0)))
     valid &= np.cos(e) > 0
     return np.where(valid, e, np.nan), valid
+
+
+def height_sigma(
+    points_body,
+    R_world_body,
+    mount: SonarMount,
+    floor_gradient=None,
+    *,
+    altitude_sigma_m: float = 0.0,
+    range_sigma_m: float = 0.0,
+    euler_sigma_rad=None,
+    tilt_sigma_rad: float = 0.0,
+) -> np.ndarray:
+    """1-σ (m) of the heights the mapper gives its points, from the errors of what it was told (issue 15
+    item 7): first-order propagation, the error sources independent.
+
+    A point at body position ``p_b`` (``(K, 3)`` FRD, m: ``l + r·R_body_sonar·u``) stands
+    ``h = a - n·(R_world_body·p_b)`` above the seafloor plane, ``a`` the altitude of the body origin and
+    ``n = (-g_n, -g_e, 1)`` the plane's normal (:func:`floor_down`, in the world frame; ``(0, 0, 1)`` for a
+    level floor). The lever arm's share of the sonar's altitude is in it: this is the mapper's height
+    (``h_s - r·q·u``, ``h_s = a - n·R_wb l``) written once. Its derivatives:
+
+    - altitude ``a``: 1, with ``altitude_sigma_m`` (navigation's altitude σ);
+    - slant range ``r``: ``-n·R_wb (p_b - l)/r``, with ``range_sigma_m`` (the edge's range σ);
+    - roll, pitch, yaw (``R_wb = R_z(ψ) R_y(θ) R_x(φ)``, :func:`rotation_zyx`): ``-n·∂R_wb/∂φ p_b`` with
+      ``∂R_wb/∂φ p = R_wb (x̂ × p)``, ``∂R_wb/∂θ p = R_wb ((R_x(φ)ᵀ ŷ) × p)``, ``∂R_wb/∂ψ p = ẑ × R_wb p``,
+      with ``euler_sigma_rad`` ``(3,)`` (navigation's attitude σ; None: none);
+    - the mount's tilt (``R_body_sonar = R_z(yaw_m) R_y(-t) R_x(roll_m)``, :class:`SonarMount`):
+      ``∂p_b/∂t = (R_body_sonar R_x(roll_m)ᵀ(-ŷ)) × (p_b - l)``, with ``tilt_sigma_rad`` (its calibration).
+
+    Not in it: the error of the beam's own edge (where the steepest ray really is: a beam pattern or a
+    vertical width off its data sheet) and of the plane's gradient; the heading and position errors move a
+    point sideways, not up. Tested against finite differences of the height through :func:`rotation_zyx`
+    and :class:`SonarMount` (tests/unit/test_height_sigma.py).
+    """
+    pb = np.asarray(points_body, float).reshape(-1, 3)
+    R = np.asarray(R_world_body, float)
+    n = np.array([0.0, 0.0, 1.0])
+    if floor_gradient is not None:
+        gn, ge = (float(x) for x in floor_gradient)
+        n = np.array([-gn, -ge, 1.0])
+    lever = mount.lever_arm
+    rel = pb - lever
+    r = np.linalg.norm(rel, axis=1)
+    var = np.full(pb.shape[0], float(altitude_sigma_m) ** 2)
+    nR = n @ R  # n·R_wb p = (Rᵀ n)·p
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d_range = np.where(r > 0, (rel @ nR) / np.where(r > 0, r, 1.0), 0.0)
+    var += (d_range * float(range_sigma_m)) ** 2
+    if euler_sigma_rad is not None:
+        s_roll, s_pitch, s_yaw = (float(x) for x in np.asarray(euler_sigma_rad, float).reshape(3))
+        roll = math.atan2(R[2, 1], R[2, 2])
+        pitch_axis = rot_x(roll).T @ np.array([0.0, 1.0, 0.0])
+        d_roll = np.cross(np.array([1.0, 0.0, 0.0]), pb) @ nR
+        d_pitch = np.cross(pitch_axis, pb) @ nR
+        d_yaw = np.cross(np.array([0.0, 0.0, 1.0]), pb @ R.T) @ n
+        var += (d_roll * s_roll) ** 2 + (d_pitch * s_pitch) ** 2 + (d_yaw * s_yaw) ** 2
+    if tilt_sigma_rad:
+        axis = mount.rotation @ (rot_x(mount.roll_rad).T @ np.array([0.0, -1.0, 0.0]))
+        d_tilt = np.cross(axis, rel) @ nR
+        var += (d_tilt * float(tilt_sigma_rad)) ** 2
+    return np.sqrt(var)
 
 
 def sonar_polar_jacobian(xyz) -> np.ndarray:
