@@ -24,6 +24,12 @@ class ScanLine(Message):
     detection_possible: bool = Field(
         description="False when navigation uncertainty makes detection impossible."
     )
+    # last and optional: a ScanLine written before it decodes with None
+    heights_sigma_m: NdArray("f8", ndim=1) | None = Field(
+        None,
+        description="1-σ of each point's height (m), propagated from navigation's altitude and attitude σ, "
+        "the range cell and the mount's tilt σ (services.common.geometry.height_sigma); None: not known.",
+    )
 
     @model_validator(mode="after")
     def _lengths(self) -> ScanLine:
@@ -36,6 +42,12 @@ class ScanLine(Message):
             == n
         ):
             raise ValueError("beams, rows, points and heights must have one entry per point")
+        if self.heights_sigma_m is not None:
+            sig = self.heights_sigma_m
+            if sig.shape[0] != n:
+                raise ValueError(f"heights_sigma_m has {sig.shape[0]} entries for {n} points")
+            if not (sig >= 0).all():  # finite already (NdArray)
+                raise ValueError("heights_sigma_m must be >= 0 m")
         return self
 
 

@@ -43,6 +43,13 @@ The statistic, per cell (all heights in metres above the local seafloor, as the 
     confirm it fall in the cells beside it. Why the cell's own estimate: the confirmed height is the
     cell's, so a tall neighbour does not raise a low cell (no smear past the object's edge).
 
+    The σ of a top (issue 15 item 7). Each point may come with the 1-σ of its height
+    (``geometry.height_sigma``: navigation's altitude and attitude σ, the range cell, the mount's tilt).
+    A cell's estimate of a scan line keeps the σ of the point it is (the line's highest in the cell), and
+    ``top_sigma`` is the σ of the estimate that is the top. The lines that confirm it are not averaged
+    into a smaller σ: their errors are mostly the same altitude, attitude and tilt errors, shared from one
+    ping to the next, and agreement within ``tolerance_m`` says nothing about those.
+
     What that gives: a growth-then-plateau sequence converges to the plateau (the plateau repeats, the
     growth is lower); a spike seen in fewer than ``min_support`` scan lines is rejected (the cell falls
     back to its highest confirmed estimate); low seafloor clutter stays low (only its own, low, estimates
@@ -92,7 +99,9 @@ class MapCells:
     local seafloor; NaN where no estimate is confirmed yet). ``count``: points in the cell. ``support``:
     distinct scan lines that confirm ``top_height`` (the best that any estimate reached where unconfirmed).
     ``lines``: distinct scan lines that put a point in the cell. ``max_height``: raw maximum of the cell's
-    points (m, no outlier rejection). ``i``, ``j``: integer cell indices (north, east).
+    points (m, no outlier rejection). ``i``, ``j``: integer cell indices (north, east). ``top_sigma``:
+    1-σ of ``top_height`` (m), the σ its scan line's point came with (the module docstring); NaN where
+    unconfirmed or not known.
     """
 
     north: np.ndarray
@@ -104,6 +113,7 @@ class MapCells:
     max_height: np.ndarray
     i: np.ndarray
     j: np.ndarray
+    top_sigma: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.north.shape[0])
@@ -257,7 +267,9 @@ class HeightGrid:
         grow("_max", -np.inf, np.float64)
         grow("_est_h", -np.inf, np.float64, (k,))  # per cell, descending; -inf = empty slot
         grow("_est_seq", -1, np.int64, (k,))
+        grow("_est_sigma", np.nan, np.float64, (k,))
         grow("_top", np.nan, np.float64)
+        grow("_top_sigma", np.nan, np.float64)
         grow("_support", 0, np.int64)
         self._cap = cap
 
@@ -297,13 +309,14 @@ class HeightGrid:
         # in floats: the int64 cell index of a point 10^18 cells away wraps round and would pass
         return bool(np.abs(p[:, :2]).max() / self.cell_size_m < _BIAS - 1)
 
-    def add(self, points_ned, heights_m, ping_seq) -> None:
+    def add(self, points_ned, heights_m, ping_seq, sigmas_m=None) -> None:
         """Add the points of one scan line (or several).
 
         ``points_ned`` ``(K, 3)`` world NED positions (m); ``heights_m`` ``(K,)`` heights above the local
         seafloor (m); ``ping_seq`` the ping they come from: an int, or ``(K,)`` ints when the points of
         several pings are added at once (as when the map is rebuilt from the store). Adding a ping again
-        merges with what it gave before (per cell the higher estimate; ``count`` grows). Raises
+        merges with what it gave before (per cell the higher estimate; ``count`` grows). ``sigmas_m``
+        ``(K,)``: each height's 1-σ (m, >= 0; NaN: unknown), or None (all unknown). Raises
         :class:`MapInputError` on a wrong shape or a non-finite value.
         """
         p = np.asarray(points_ned, dtype=np.float64)
@@ -318,6 +331,14 @@ class HeightGrid:
         elif seq.shape != (p.shape[0],):
             raise MapInputError(f"ping_seq must be an int or ({p.shape[0]},) ints, got shape {seq.shape}")
         seq = seq.astype(np.int64)
+        if sigmas_m is None:
+            sig = np.full(p.shape[0], np.nan)
+        else:
+            sig = np.asarray(sigmas_m, dtype=np.float64)
+            if sig.shape != (p.shape[0],):
+                raise MapInputError(f"sigmas_m must be ({p.shape[0]},) to match points_ned, got {sig.shape}")
+            if (sig < 0).any():
+                raise MapInputError("sigmas_m must be >= 0 m (NaN for unknown)")
         if p.shape[0] == 0:
             return
         if not (np.isfinite(p).all() and np.isfinite(h).all()):
@@ -332,36 +353,45 @@ class HeightGrid:
         pings = np.unique(seq)
         self.pings.update(pings.tolist())
         if pings.size == 1:
-            self._add_line(i, j, h, int(pings[0]))
+            self._add_line(i, j, h, sig, int(pings[0]))
         else:
             order = np.argsort(seq, kind="stable")
             bounds = np.searchsorted(seq[order], pings, side="left").tolist() + [seq.size]
             for k, s in enumerate(pings.tolist()):
                 sel = order[bounds[k] : bounds[k + 1]]
-                self._add_line(i[sel], j[sel], h[sel], s)
+                self._add_line(i[sel], j[sel], h[sel], sig[sel], s)
 
-    def _add_line(self, i: np.ndarray, j: np.ndarray, h: np.ndarray, seq: int) -> None:
-        """Fold one scan line (one ping) into the cells: one estimate per cell, the line's highest point."""
+    def _add_line(self, i: np.ndarray, j: np.ndarray, h: np.ndarray, sig: np.ndarray, seq: int) -> None:
+        """Fold one scan line (one ping) into the cells: one estimate per cell, the line's highest point
+        (with its σ; of equal heights the first point's)."""
         keys = _encode(i, j)
         ukeys, first, inv = np.unique(keys, return_index=True, return_inverse=True)
         line_max = np.full(ukeys.size, -np.inf)
         np.maximum.at(line_max, inv, h)
+        # the σ of each cell's highest point: the first point of the cell at its maximum
+        at_max = np.flatnonzero(h == line_max[inv])
+        which = np.full(ukeys.size, h.size, dtype=np.int64)
+        np.minimum.at(which, inv[at_max], at_max)
+        line_sig = sig[which]
         rows = self._rows_for(ukeys, i[first], j[first])
         self._count[rows] += np.bincount(inv, minlength=ukeys.size)
         self._max[rows] = np.maximum(self._max[rows], line_max)
-        est_h, est_s = self._est_h[rows], self._est_seq[rows]
+        est_h, est_s, est_g = self._est_h[rows], self._est_seq[rows], self._est_sigma[rows]
         same = est_s == seq  # this ping has been here before: merge, do not count a second line
         seen = same.any(axis=1)
         if seen.any():
-            merged = np.where(same, np.maximum(est_h, line_max[:, None]), est_h)
-            est_h = np.where(seen[:, None], merged, est_h)
+            higher = same & (line_max[:, None] > est_h)
+            est_h = np.where(higher, line_max[:, None], est_h)
+            est_g = np.where(higher, line_sig[:, None], est_g)
         fresh = ~seen
         self._lines[rows[fresh]] += 1
         cand_h = np.concatenate([est_h, np.where(fresh, line_max, -np.inf)[:, None]], axis=1)
         cand_s = np.concatenate([est_s, np.where(fresh, seq, -1)[:, None]], axis=1)
+        cand_g = np.concatenate([est_g, np.where(fresh, line_sig, np.nan)[:, None]], axis=1)
         order = np.argsort(-cand_h, axis=1, kind="stable")[:, : self.keep]  # keep the highest, descending
         self._est_h[rows] = np.take_along_axis(cand_h, order, axis=1)
         self._est_seq[rows] = np.take_along_axis(cand_s, order, axis=1)
+        self._est_sigma[rows] = np.take_along_axis(cand_g, order, axis=1)
         self._dirty.update(rows.tolist())
 
     # -- the statistic --------------------------------------------------------------------------
@@ -433,6 +463,7 @@ class HeightGrid:
         has = confirmed.any(axis=1)
         best = np.argmax(confirmed, axis=1)  # the highest confirmed (estimates are sorted descending)
         self._top[rows] = np.where(has, own[np.arange(n), best], np.nan)
+        self._top_sigma[rows] = np.where(has, self._est_sigma[rows][np.arange(n), best], np.nan)
         self._support[rows] = np.where(has, support[np.arange(n), best], support.max(axis=1))
 
     # -- reading the map ------------------------------------------------------------------------
@@ -472,6 +503,7 @@ class HeightGrid:
             max_height=self._max[order],
             i=i,
             j=j,
+            top_sigma=self._top_sigma[order],
         )
 
     def extent(self, confirmed: bool = False) -> np.ndarray | None:
@@ -492,11 +524,11 @@ class HeightGrid:
         """A dense 2-D view (see :class:`GridImage`; unpacks as ``values, extent, cell_size``).
 
         ``extent`` ``[north_min, north_max, east_min, east_max]`` (m), snapped outwards to cell edges;
-        default: every non-empty cell. ``field``: ``top_height`` (default), ``max_height``, ``count``,
-        ``support`` or ``lines``. Empty cells are NaN. Raises :class:`MapInputError` on an empty map
-        without an extent, or an unknown field.
+        default: every non-empty cell. ``field``: ``top_height`` (default), ``top_sigma``, ``max_height``,
+        ``count``, ``support`` or ``lines``. Empty cells are NaN. Raises :class:`MapInputError` on an
+        empty map without an extent, or an unknown field.
         """
-        fields = {"top_height", "max_height", "count", "support", "lines"}
+        fields = {"top_height", "top_sigma", "max_height", "count", "support", "lines"}
         if field not in fields:
             raise MapInputError(f"field must be one of {sorted(fields)}, got {field!r}")
         c = self.cell_size_m

@@ -190,6 +190,7 @@ class MapCells:
     unobserved). ``support`` ``(K,)``: independent scan lines supporting the top. ``seafloor_down_m``
     optional ``(K,)``: the down coordinate (m, NED) of the seafloor the mapper measured heights from;
     when given, an object's NED down comes from it (else from the vehicle's depth + altitude).
+    ``top_sigma_m`` optional ``(K,)``: 1-σ of each top (m, NaN unknown; the mapper grid's ``top_sigma``).
     """
 
     north_m: np.ndarray
@@ -199,6 +200,7 @@ class MapCells:
     support: np.ndarray
     cell_size_m: float
     seafloor_down_m: np.ndarray | None = None
+    top_sigma_m: np.ndarray | None = None
 
     @classmethod
     def from_grid(cls, grid_cells: Any, cell_size_m: float) -> MapCells:
@@ -211,6 +213,11 @@ class MapCells:
             count=np.asarray(grid_cells.count),
             support=np.asarray(grid_cells.support),
             cell_size_m=float(cell_size_m),
+            top_sigma_m=(
+                None
+                if getattr(grid_cells, "top_sigma", None) is None
+                else np.asarray(grid_cells.top_sigma, float)
+            ),
         )
 
 
@@ -223,7 +230,9 @@ class ObjectCandidate:
     quadrature. ``footprint_m`` ``(2,)``: extent along north and east of the kept cells (m).
     ``bbox_ne`` ``(4,)``: [north_min, north_max, east_min, east_max] of the kept cell edges (m).
     ``height_m``: top above the local seafloor level (m). ``height_sigma_m``: 1-σ from the level's standard
-    error and the cells' scatter (m; the mapper's own bias is not in it). ``seafloor_level_m``: the level
+    error, the cells' scatter and the mapper's σ of the top cells (the median of their ``top_sigma_m``:
+    navigation, range and tilt; issue 15 item 7), in quadrature (m; a bias of the extraction, a beam
+    tail's, is not in it). ``seafloor_level_m``: the level
     in the map's height units (m). ``seafloor_down_m``: NED down of the seafloor under it (m, NaN when
     unknown). ``support_scanlines``: largest support of the cells at or above its height. ``n_cells``:
     kept cells; ``area_m2``: their area. ``confirmed``: support >= ``min_support_scanlines``.
@@ -309,6 +318,7 @@ class _Raster:
     height: np.ndarray  # (rows=north, cols=east) float64, NaN unobserved
     support: np.ndarray  # int64
     down: np.ndarray | None  # float64 NaN where unknown
+    top_sigma: np.ndarray | None  # float64 NaN where unknown
     north0: float
     east0: float
     cell: float
@@ -321,6 +331,8 @@ def _check_cells(cells: MapCells) -> None:
     names = ["north_m", "east_m", "top_height_m", "count", "support"]
     if cells.seafloor_down_m is not None:
         names.append("seafloor_down_m")
+    if cells.top_sigma_m is not None:
+        names.append("top_sigma_m")
     k = None
     for name in names:
         a = np.asarray(getattr(cells, name))
@@ -381,7 +393,11 @@ def _raster(cells: MapCells, max_cells: int, origin_ne=None) -> _Raster | None:
     if cells.seafloor_down_m is not None:
         down = np.full(shape, np.nan)
         down[i, j] = np.asarray(cells.seafloor_down_m, float)[use]
-    return _Raster(height, support, down, n0, e0, c)
+    top_sigma = None
+    if cells.top_sigma_m is not None:
+        top_sigma = np.full(shape, np.nan)
+        top_sigma[i, j] = np.asarray(cells.top_sigma_m, float)[use]
+    return _Raster(height, support, down, top_sigma, n0, e0, c)
 
 
 def _block_background(height: np.ndarray, block: int, radius_blocks: int) -> np.ndarray:
@@ -418,6 +434,17 @@ def row_nanmedian(x: np.ndarray) -> np.ndarray:
         med = 0.5 * (np.take_along_axis(s, lo, 1)[:, 0] + np.take_along_axis(s, hi, 1)[:, 0])
     med[n == 0] = np.nan
     return med
+
+
+def _top_sigma(ras: _Raster, i0: int, i1: int, j0: int, j1: int, top: np.ndarray) -> float:
+    """The mapper's σ of the tops that make an object's height (``top``: those cells of the window
+    ``[i0:i1, j0:j1]``): their median, 0 where the map carries none. Not reduced by their number: the
+    cells' errors are mostly the same navigation and tilt errors (services/common/heightgrid.py)."""
+    if ras.top_sigma is None:
+        return 0.0
+    v = ras.top_sigma[i0:i1, j0:j1][top]
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else 0.0
 
 
 def _disk(radius_cells: int) -> np.ndarray:
@@ -509,7 +536,11 @@ def find_candidates(
         centre = np.array([north.mean(), east.mean()])
         spread = 0.5 * (north.var() + east.var())
         pos_sigma = math.sqrt(c * c / 12.0 + spread / n_top)
-        h_sigma = math.sqrt(level_sigma**2 + scatter**2 / n_top)
+        h_sigma = math.sqrt(
+            level_sigma**2
+            + scatter**2 / n_top
+            + _top_sigma(ras, i0, i1, j0, j1, keep & (h_rel >= height)) ** 2
+        )
         ki, kj = np.nonzero(keep)
         kn, ke = ras.north0 + (i0 + ki) * c, ras.east0 + (j0 + kj) * c
         bbox = np.array([kn.min() - c / 2, kn.max() + c / 2, ke.min() - c / 2, ke.max() + c / 2])

@@ -260,12 +260,13 @@ class TriggerService(Service):
                 self._settle_grid(store.map_cell_size())
                 _, stamps, _ = store.scanlines("this")
                 points, heights, pings, _ = store.points("this")
+                sigmas = store.height_sigmas("this")
         except StoreError as exc:  # not readable: the grid starts empty, as without a map_db_path
             self.note_error("map_unreadable", str(exc))
             return
         if not stamps.size:
             return
-        self.grid.add(points, heights, pings)
+        self.grid.add(points, heights, pings, sigmas)
         self.restored_lines = int(stamps.size)
         self.line_stamp_ns = int(stamps.max())
         self._restored_unevaluated = True
@@ -315,7 +316,7 @@ class TriggerService(Service):
             self._settle_grid(self._map_cell_size())
         if m.points_ned_m.shape[0]:
             try:
-                self.grid.add(m.points_ned_m, m.heights_m, m.ping_seq)
+                self.grid.add(m.points_ned_m, m.heights_m, m.ping_seq, m.heights_sigma_m)
             except MapInputError as exc:  # a line no map can hold (points a continent away)
                 self.note_error("line_unmappable", f"scan line of ping {m.ping_seq}: {exc}")
                 self.refused_lines += 1

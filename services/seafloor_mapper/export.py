@@ -220,6 +220,7 @@ def export_las(
     stamps_ns=None,
     origin: GeoOrigin | None = None,
     depths=None,
+    sigmas=None,
     scale_m: float = 0.001,
     vmin=None,
     vmax=None,
@@ -236,7 +237,8 @@ def export_las(
       (:meth:`GeoOrigin.to_utm`); without, local east and north (m). ``Z``: ``heights`` (m above the
       local seafloor). Stored as int32 counts of ``scale_m`` (default 1 mm) from a per-axis offset (the
       axis minimum floored to a whole metre);
-    * extra bytes ``depth`` (float64, m, positive down) and ``ping_seq`` (int64, -1 if None);
+    * extra bytes ``depth`` (float64, m, positive down), ``ping_seq`` (int64, -1 if None) and
+      ``height_sigma`` (float64, m: ``sigmas``, each height's 1-σ; NaN where not known or None);
       ``point_source_id`` = ``ping_seq`` mod 65536 (a ping is one scan line, LAS's "source");
     * ``gps_time``: LAS 1.4 Adjusted Standard GPS Time, GPS seconds - 1e9 (global encoding bit 0), from
       ``stamps_ns`` with the GPS-UTC leap seconds (:mod:`services.common.gps_time`); 0 if None;
@@ -258,6 +260,9 @@ def export_las(
     seq = np.full(k, -1, np.int64) if ping_seq is None else np.asarray(ping_seq).astype(np.int64)
     if seq.shape != (k,):
         raise ExportError(f"ping_seq must be ({k},) like points_ned, got shape {seq.shape}")
+    sig = np.full(k, np.nan) if sigmas is None else np.asarray(sigmas, dtype=np.float64)
+    if sig.shape != (k,) or (sig < 0).any() or np.isinf(sig).any():
+        raise ExportError(f"sigmas must be ({k},) metres >= 0 (NaN: unknown), got shape {sig.shape}")
     warnings: list[str] = []
     if stamps_ns is None:
         gps = np.zeros(k)
@@ -290,6 +295,7 @@ def export_las(
         [
             laspy.ExtraBytesParams("depth", np.float64, description="depth, positive down (m)"),
             laspy.ExtraBytesParams("ping_seq", np.int64, description="sonar ping seq (-1 unknown)"),
+            laspy.ExtraBytesParams("height_sigma", np.float64, description="1-sigma of Z (m), NaN unknown"),
         ]
     )
     header.offsets, header.scales = offset, np.full(3, scale_m)
@@ -304,6 +310,7 @@ def export_las(
     las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     las.depth = depth
     las.ping_seq = seq
+    las.height_sigma = sig
     las.point_source_id = (seq % 65536).astype(np.uint16)
     las.gps_time = gps
     las.return_number = np.ones(k, np.uint8)
@@ -328,7 +335,7 @@ def export_las(
 # GeoTIFF (rasterio)
 # --------------------------------------------------------------------------------------------
 
-GEOTIFF_BANDS = ("height_m", "count", "sigma_m")
+GEOTIFF_BANDS = ("height_m", "count", "sigma_m", "top_sigma_m")
 
 
 @dataclass(frozen=True)
@@ -370,19 +377,21 @@ def export_geotiff(
     origin: GeoOrigin,
     counts=None,
     sigma=None,
+    top_sigma=None,
     *,
     crs: str = "local",
     max_fit_residual_m: float | None = None,
 ) -> GeoTiffExport:
-    """Write the height grid as a three-band float32 GeoTIFF (rasterio); returns a :class:`GeoTiffExport`.
+    """Write the height grid as a four-band float32 GeoTIFF (rasterio); returns a :class:`GeoTiffExport`.
 
     ``grid_values`` ``(rows = north ascending, cols = east ascending)`` heights (m above the local
     seafloor, NaN empty) with ``extent`` ``[north_min, north_max, east_min, east_max]`` (m, cell edges)
-    and ``cell_size`` (m), as :meth:`HeightGrid.grid` gives them; ``counts``, ``sigma``: the same shape
-    (points per cell, :func:`cell_height_sigma`), or None. Bands, north-up (row 0 is the northern edge):
-    1 ``height_m``, 2 ``count``, 3 ``sigma_m``; nodata NaN; a band not given is all NaN and its
-    description says so. ``origin``: the geodetic position of the NED frame's (0, 0) (required: a
-    GeoTIFF without one would be a picture, use :func:`export_grid_csv`).
+    and ``cell_size`` (m), as :meth:`HeightGrid.grid` gives them; ``counts``, ``sigma``, ``top_sigma``:
+    the same shape (points per cell, :func:`cell_height_sigma`, the grid's ``top_sigma``: the σ of each
+    confirmed top, issue 15 item 7), or None. Bands, north-up (row 0 is the northern edge): 1
+    ``height_m``, 2 ``count``, 3 ``sigma_m`` (the looks' scatter), 4 ``top_sigma_m``; nodata NaN; a band
+    not given is all NaN and its description says so. ``origin``: the geodetic position of the NED
+    frame's (0, 0) (required: a GeoTIFF without one would be a picture, use :func:`export_grid_csv`).
 
     ``crs``: the grid's rows and columns run along true north and east *at the origin*; UTM's grid north
     differs from true north by the meridian convergence (about ``(lon - lon_zone_centre) sin(lat)``: 2.6°
@@ -408,7 +417,7 @@ def export_geotiff(
     rows, cols = v.shape
     bands = [v]
     names = list(GEOTIFF_BANDS)
-    for i, extra in ((1, counts), (2, sigma)):
+    for i, extra in ((1, counts), (2, sigma), (3, top_sigma)):
         if extra is None:
             bands.append(np.full(v.shape, np.nan))
             names[i] += " (not provided)"
@@ -441,7 +450,7 @@ def export_geotiff(
         raise ExportError(f"crs must be 'local' or 'utm', got {crs!r}")
     stack = np.flip(np.stack(bands), axis=1).astype(np.float32)  # north-up: flip the rows
     profile = dict(
-        driver="GTiff", width=cols, height=rows, count=3, dtype="float32", nodata=np.nan,
+        driver="GTiff", width=cols, height=rows, count=len(bands), dtype="float32", nodata=np.nan,
         crs=RioCRS.from_wkt(out_crs.to_wkt()), transform=transform, compress="deflate",
     )  # fmt: skip
     try:
@@ -452,6 +461,7 @@ def export_geotiff(
             dst.update_tags(1, units="m", meaning="height above the local seafloor (confirmed top)")
             dst.update_tags(2, units="points", meaning="sonar points that fell in the cell")
             dst.update_tags(3, units="m", meaning=SIGMA_MEANING)
+            dst.update_tags(4, units="m", meaning=TOP_SIGMA_MEANING)
             dst.update_tags(
                 origin_lat_deg=repr(origin.lat_deg),
                 origin_lon_deg=repr(origin.lon_deg),
@@ -472,12 +482,19 @@ SIGMA_MEANING = (
 )
 
 
+TOP_SIGMA_MEANING = (
+    "1-sigma of the confirmed top (band 1), propagated from navigation's altitude and attitude sigma, the "
+    "range cell and the mount's tilt sigma (services.common.geometry.height_sigma); NaN where unknown"
+)
+
+
 def cell_height_sigma(points_ned, heights, line_ids, extent, cell_size) -> np.ndarray:
     """The σ band of :func:`export_geotiff`: per cell of the grid ``extent`` / ``cell_size``, the sample
     standard deviation (ddof 1, m) of the cell's per-scan-line estimates, NaN where fewer than two lines.
 
-    The height map keeps no σ: a cell's top is one confirmed estimate, not a mean (services/common/
-    heightgrid.py). What the points can honestly give is the scatter of the looks: each scan line's
+    Not the σ of the top (that is the grid's ``top_sigma``, propagated from the instruments, GeoTIFF band
+    4): a cell's top is one confirmed estimate, not a mean (services/common/heightgrid.py). This is the
+    scatter of the looks: each scan line's
     estimate of a cell is the highest point that ping put in it (what :class:`HeightGrid` keeps per
     line), ``line_ids`` ``(K,)`` naming the line of each point (unique across dives). Paper 001 III-D:
     a ping before the critical point underestimates, so this scatter holds the growth too and is an
@@ -517,8 +534,9 @@ class MapExportInputs:
     """What :func:`collect_map_export` read from a map store for the exports: per point ``points_ned``
     ``(K, 3)`` (m), ``heights`` ``(K,)`` (m), ``ping_seq`` ``(K,)``, ``stamps_ns`` ``(K,)`` (the UTC
     stamp of the point's ping), ``line_ids`` ``(K,)`` (unique across dives); ``grid`` the rebuilt
-    :class:`HeightGrid`; ``image`` its top heights (:class:`GridImage`), ``counts`` and ``sigma`` on the
-    same cells (points per cell, NaN where empty; :func:`cell_height_sigma`)."""
+    :class:`HeightGrid`; ``image`` its top heights (:class:`GridImage`), ``counts``, ``sigma`` and
+    ``top_sigma`` on the same cells (points per cell, NaN where empty; :func:`cell_height_sigma`; the σ
+    of each top); ``height_sigmas`` ``(K,)`` each point's height σ (NaN where not known)."""
 
     points_ned: np.ndarray
     heights: np.ndarray
@@ -529,6 +547,8 @@ class MapExportInputs:
     image: GridImage
     counts: np.ndarray
     sigma: np.ndarray
+    top_sigma: np.ndarray
+    height_sigmas: np.ndarray
 
 
 def collect_map_export(store, dives: str = "all", cell_size_m: float | None = None) -> MapExportInputs:
@@ -543,21 +563,23 @@ def collect_map_export(store, dives: str = "all", cell_size_m: float | None = No
     parts = []
     for k, dive in enumerate(wanted):
         p, h, seq, _ = store.points(dive)
+        hs = store.height_sigmas(dive)
         line_seq, line_stamp, _ = store.scanlines(dive)
         order = np.argsort(line_seq)
         at = np.searchsorted(line_seq[order], seq)
         if seq.size and not np.array_equal(line_seq[order][np.clip(at, 0, max(0, order.size - 1))], seq):
             raise ExportError(f"dive {dive!r}: a point's ping is not among the dive's scan lines")
         stamps = line_stamp[order][at] if seq.size else np.empty(0, np.int64)
-        parts.append((p, h, seq, stamps, (np.int64(k) << 40) + seq))
+        parts.append((p, h, seq, stamps, (np.int64(k) << 40) + seq, hs))
     if not parts or not sum(len(x[1]) for x in parts):
         raise ExportError(f"{store.path}: the map holds no points for dives={dives!r}")
-    points, heights, seq, stamps, ids = (np.concatenate(x) for x in zip(*parts, strict=True))
+    points, heights, seq, stamps, ids, hsig = (np.concatenate(x) for x in zip(*parts, strict=True))
     grid = store.load_grid(cell_size_m, dives=dives)
     image = grid.grid()
     counts = grid.grid(image.extent, field="count").values
     sigma = cell_height_sigma(points, heights, ids, image.extent, image.cell_size)
-    return MapExportInputs(points, heights, seq, stamps, ids, grid, image, counts, sigma)
+    top_sigma = grid.grid(image.extent, field="top_sigma").values
+    return MapExportInputs(points, heights, seq, stamps, ids, grid, image, counts, sigma, top_sigma, hsig)
 
 
 # --------------------------------------------------------------------------------------------
@@ -584,12 +606,13 @@ def render_height_map_png(path, grid, extent, cell_size, track_ne=None, markers=
 _CSV_META = re.compile(r"cell_size_m=([^;]+); extent_ned_m=([^;]+);")
 
 
-def export_grid_csv(path, grid, extent, cell_size) -> None:
+def export_grid_csv(path, grid, extent, cell_size, values_meaning: str = "height above seafloor (m)") -> None:
     """Write the grid as CSV: one ``#`` comment line, a header row of cell-centre easts, then one row per
     cell row with its centre north first.
 
     Line 1: ``# flsight height grid v1; cell_size_m=C; extent_ned_m=N0,N1,E0,E1; rows=north ascending;
-    columns=east ascending; values=height above seafloor (m); empty=nan``. Line 2: ``north_m/east_m`` then
+    columns=east ascending; values=height above seafloor (m); empty=nan`` (``values_meaning`` in place of
+    the height's, for another field of the grid: ``1-sigma of the top (m)``). Line 2: ``north_m/east_m`` then
     the east (m) of every column's centre. Then per row: its north (m) centre and the values (m, 4
     decimals, ``nan`` where empty). ``numpy.genfromtxt(path, delimiter=",", comments="#")`` reads it, as
     does :func:`read_grid_csv`.
@@ -611,7 +634,7 @@ def export_grid_csv(path, grid, extent, cell_size) -> None:
     with open(path, "w", encoding="ascii") as f:
         f.write(
             f"# flsight height grid v1; cell_size_m={cell_size!r}; extent_ned_m={n0!r},{n1!r},{e0!r},{e1!r}; "
-            "rows=north ascending; columns=east ascending; values=height above seafloor (m); empty=nan\n"
+            f"rows=north ascending; columns=east ascending; values={values_meaning}; empty=nan\n"
         )
         f.write("north_m/east_m," + ",".join(f"{e:.4f}" for e in east) + "\n")
         for n, row in zip(north, values, strict=True):

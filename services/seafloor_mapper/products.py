@@ -85,15 +85,28 @@ def export_map(
         ping_seq=inp.ping_seq,
         stamps_ns=inp.stamps_ns,
         origin=geo,
+        sigmas=inp.height_sigmas,
     )
     result["warnings"] += list(las.warnings)
     result["crs"] = None if las.crs is None else str(las.crs.name)
     result["files"] += ["map.ply", "map.las"]
     values, extent, cell = inp.image
     export_grid_csv(out / "grid.csv", values, extent, cell)
-    result["files"].append("grid.csv")
+    export_grid_csv(
+        out / "grid_sigma.csv", inp.top_sigma, extent, cell, values_meaning="1-sigma of the top (m)"
+    )
+    result["files"] += ["grid.csv", "grid_sigma.csv"]
     if geo is not None:
-        export_geotiff(out / "map.tif", values, extent, cell, geo, counts=inp.counts, sigma=inp.sigma)
+        export_geotiff(
+            out / "map.tif",
+            values,
+            extent,
+            cell,
+            geo,
+            counts=inp.counts,
+            sigma=inp.sigma,
+            top_sigma=inp.top_sigma,
+        )
         result["files"].append("map.tif")
     else:
         result["warnings"].append("no geodetic origin: no map.tif (a GeoTIFF needs a CRS)")

@@ -35,7 +35,7 @@ from schemas.sonar import SonarFrame
 
 from ..common.beampattern import KNOWN_PATTERNS, ElevationPattern, pattern_for_device
 from ..common.config import ServiceSettings
-from ..common.geometry import SonarMount, range_resolution, rotation_zyx, sonar_pose
+from ..common.geometry import SonarMount, height_sigma, range_resolution, rotation_zyx, sonar_pose
 from ..common.heightgrid import HeightGrid, coarsen_grid
 from ..common.nav_limits import altitude_sigma_unknown, nav_refusal
 from ..common.pingjoin import PingJoiner
@@ -103,10 +103,23 @@ class MapperSettings(ServiceSettings):
         None, description="Sonar tilt (deg, down positive); None = the tilt each frame carries."
     )
     altitude_sigma_m: float = Field(
-        0.05, ge=0, description="1-σ altitude error assumed for the detectability check."
+        0.05,
+        ge=0,
+        description="1-σ altitude error assumed for the detectability check, and for a point's height σ "
+        "when navigation gives none (NavState.altitude_sigma_m None).",
     )
     tilt_sigma_deg: float = Field(
-        0.5, ge=0, description="1-σ tilt error assumed for the detectability check."
+        0.5,
+        ge=0,
+        description="1-σ error of the mount's tilt calibration (deg), for the detectability check and each "
+        "point's height σ. 0.5: a tilt measured on the bench to about ±1° (uniform: σ 0.58°).",
+    )
+    attitude_sigma_deg: list[float] = Field(
+        [0.1, 0.1, 0.5],
+        min_length=3,
+        max_length=3,
+        description="1-σ of navigation's roll, pitch and yaw (deg) for each point's height σ (NavState "
+        "carries none): a survey-grade MRU's roll and pitch to 0.1°, its heading to 0.5°.",
     )
     check_object_height_m: float = Field(
         0.2, gt=0, description="Smallest object height the detectability check must still see (m)."
@@ -433,9 +446,10 @@ class MapperService(Service):
         except PlanningError as exc:
             self._reject("geometry", f"ping {seq}: {exc}")
             return
+        sigmas = self._height_sigmas(line, frame, nav, mount, R, gradient)
         try:
             outcome = self.store.add_scanline(
-                seq, frame.header.stamp_ns, line.points_ned, line.heights_m, line.beams
+                seq, frame.header.stamp_ns, line.points_ned, line.heights_m, line.beams, sigmas
             )
         except StoreWriteError as exc:
             self.rejected_frames += 1
@@ -448,7 +462,7 @@ class MapperService(Service):
         self.frames += 1
         self.altitude_sigma_unknown += altitude_sigma_unknown(nav)
         self.pings_on_plane += gradient is not None
-        self.grid.add(line.points_ned, line.heights_m, outcome.line)
+        self.grid.add(line.points_ned, line.heights_m, outcome.line, sigmas)
         self.unpublished[seq] = ScanLine.build(
             frame.header.stamp_ns,
             seq,
@@ -460,8 +474,27 @@ class MapperService(Service):
             points_body_m=line.points_body,
             heights_m=line.heights_m,
             detection_possible=bool(possible),
+            heights_sigma_m=sigmas,
         )
         self.publish_durable(outcome.committed)  # this line too, once the store has made it durable
+
+    def _height_sigmas(self, line, frame: SonarFrame, nav: NavState, mount, R, gradient) -> np.ndarray:
+        """Each point's height σ (m; issue 15 item 7; ``geometry.height_sigma``): navigation's altitude σ
+        (the setting where it gives none), the attitude σ and tilt σ of the settings, and the range cell's
+        quantisation ``ε_r/√12`` (the half-power edge is interpolated below one cell; this is its bound)."""
+        s = self.settings
+        alt_sigma = nav.altitude_sigma_m if nav.altitude_sigma_m is not None else s.altitude_sigma_m
+        eps_r = range_resolution(frame.range_min_m, frame.range_max_m, frame.image.shape[0])
+        return height_sigma(
+            line.points_body,
+            R,
+            mount,
+            gradient,
+            altitude_sigma_m=alt_sigma,
+            range_sigma_m=eps_r / math.sqrt(12.0),
+            euler_sigma_rad=np.radians(s.attitude_sigma_deg),
+            tilt_sigma_rad=math.radians(s.tilt_sigma_deg),
+        )
 
     # ------------------------------------------------------------------ outputs
 

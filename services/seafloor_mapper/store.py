@@ -26,7 +26,7 @@ The contract with the service shell ("nothing published is lost when the process
        :class:`~services.common.heightgrid.HeightGrid` from the points (the authoritative record),
        :meth:`MapStore.load_cells` reads the last saved grid.
 
-The file (schema version 2)
+The file (schema version 3)
     ``meta(key, value)``: ``schema_version``, ``cell_size_m`` of the saved cells, ``map_cell_size_m``:
     the cell of the map's height grid (issue 15 item 3: derived from the sonar's footprint at the first
     ping, :func:`~services.seafloor_mapper.planning.footprint_cell_size`), claimed once by
@@ -39,12 +39,14 @@ The file (schema version 2)
     reader (an export, a report) rebuilds the grid the mapper published.
     ``scanlines(line PRIMARY KEY, dive, ping_seq, stamp_ns, n_points)``: one row per ping (UTC ns stamp),
     ``(dive, ping_seq)`` unique.
-    ``points(line, beam, n, e, d, height)``: world NED metres and the height above the local seafloor
-    (m); indexes on ``(n, e)`` for region queries and on ``line``.
-    ``cells(i, j, north, east, top, count, support, lines, max_height)``: the grid as the mapper last
-    saved it (:meth:`MapStore.save_cells`), keyed by cell index; ``top`` NULL where unconfirmed.
+    ``points(line, beam, n, e, d, height, height_sigma)``: world NED metres, the height above the local
+    seafloor and its 1-σ (m; NULL: not known); indexes on ``(n, e)`` for region queries and on ``line``.
+    ``cells(i, j, north, east, top, count, support, lines, max_height, top_sigma)``: the grid as the
+    mapper last saved it (:meth:`MapStore.save_cells`), keyed by cell index; ``top`` NULL where
+    unconfirmed, ``top_sigma`` its σ (NULL where unknown).
     A version-1 file (before dives: lines keyed by ``ping_seq`` alone) is migrated in place when opened,
-    its lines becoming dive ``LEGACY_DIVE``.
+    its lines becoming dive ``LEGACY_DIVE``; a version-2 file (before σ) gains the two σ columns, NULL
+    for what it holds.
 
 Single writer (the mapper), any number of readers (WAL lets an exporter read while the mapper writes).
 No transport is imported.
@@ -70,7 +72,7 @@ __all__ = [
     "AddOutcome", "MapStore", "DiveInfo", "SCHEMA_VERSION",
 ]  # fmt: skip
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 LEGACY_DIVE = "v1"  # the dive that the lines of a version-1 file (before dives) belong to
 _READ_BATCH = 100_000  # rows fetched at a time when a whole table is read
 
@@ -95,6 +97,12 @@ DROP TABLE points_v1;
 UPDATE meta SET value = '2' WHERE key = 'schema_version';
 """
 
+# version 2 -> 3 (issue 15 item 7): each point's height σ, each saved cell's top σ (NULL: not known);
+# a file without a cells table gets it from _SCHEMA, with the column
+_MIGRATE_2_POINTS = "ALTER TABLE points ADD COLUMN height_sigma REAL;"
+_MIGRATE_2_CELLS = "ALTER TABLE cells ADD COLUMN top_sigma REAL;"
+_MIGRATE_2_DONE = "UPDATE meta SET value = '3' WHERE key = 'schema_version';"
+
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS scanlines (
@@ -102,13 +110,13 @@ CREATE TABLE IF NOT EXISTS scanlines (
     stamp_ns INTEGER NOT NULL, n_points INTEGER NOT NULL, UNIQUE (dive, ping_seq));
 CREATE TABLE IF NOT EXISTS points (
     line INTEGER NOT NULL, beam INTEGER NOT NULL,
-    n REAL NOT NULL, e REAL NOT NULL, d REAL NOT NULL, height REAL NOT NULL);
+    n REAL NOT NULL, e REAL NOT NULL, d REAL NOT NULL, height REAL NOT NULL, height_sigma REAL);
 CREATE INDEX IF NOT EXISTS points_by_ne ON points (n, e);
 CREATE INDEX IF NOT EXISTS points_by_line ON points (line);
 CREATE TABLE IF NOT EXISTS cells (
     i INTEGER NOT NULL, j INTEGER NOT NULL, north REAL NOT NULL, east REAL NOT NULL, top REAL,
     count INTEGER NOT NULL, support INTEGER NOT NULL, lines INTEGER NOT NULL, max_height REAL,
-    PRIMARY KEY (i, j)) WITHOUT ROWID;
+    top_sigma REAL, PRIMARY KEY (i, j)) WITHOUT ROWID;
 """
 
 
@@ -234,6 +242,13 @@ class MapStore:
             if version == 1:
                 self._db.executescript(f"BEGIN IMMEDIATE; {_MIGRATE_1} COMMIT;")
                 version = 2
+            if version == 2:
+                has_cells = self._db.execute(
+                    "SELECT 1 FROM sqlite_master WHERE type = 'table' AND name = 'cells'"
+                ).fetchone()
+                script = _MIGRATE_2_POINTS + (_MIGRATE_2_CELLS if has_cells else "") + _MIGRATE_2_DONE
+                self._db.executescript(f"BEGIN IMMEDIATE; {script} COMMIT;")
+                version = 3
             elif version is not None and version != SCHEMA_VERSION:
                 raise StoreError(
                     f"{self.path}: map schema version {version}, this flsight reads {SCHEMA_VERSION}; "
@@ -293,12 +308,15 @@ class MapStore:
 
     # -- writing --------------------------------------------------------------------------------
 
-    def add_scanline(self, ping_seq: int, stamp_ns: int, points_ned, heights_m, beams=None) -> AddOutcome:
+    def add_scanline(
+        self, ping_seq: int, stamp_ns: int, points_ned, heights_m, beams=None, sigmas_m=None
+    ) -> AddOutcome:
         """Store one ping's scan line (in the open transaction; committed as the module docstring says).
 
         ``ping_seq`` (>= 0) the sonar frame's seq; ``stamp_ns`` its UTC ns stamp; ``points_ned`` ``(K, 3)``
         world NED (m); ``heights_m`` ``(K,)`` above the local seafloor (m); ``beams`` ``(K,)`` beam index
-        of each point (-1 if None). ``K = 0`` is a valid line (the ping was mapped, nothing stood out).
+        of each point (-1 if None); ``sigmas_m`` ``(K,)`` each height's 1-σ (m; None or NaN: unknown,
+        stored NULL). ``K = 0`` is a valid line (the ping was mapped, nothing stood out).
         """
         p = np.asarray(points_ned, dtype=np.float64)
         h = np.asarray(heights_m, dtype=np.float64)
@@ -306,10 +324,14 @@ class MapStore:
             raise StoreInputError(f"ping {ping_seq}: points_ned must be (K, 3) NED metres, got {p.shape}")
         k = p.shape[0]
         b = np.full(k, -1, dtype=np.int64) if beams is None else np.asarray(beams).astype(np.int64)
-        if h.shape != (k,) or b.shape != (k,):
+        sig = np.full(k, np.nan) if sigmas_m is None else np.asarray(sigmas_m, dtype=np.float64)
+        if h.shape != (k,) or b.shape != (k,) or sig.shape != (k,):
             raise StoreInputError(
-                f"ping {ping_seq}: heights_m {h.shape} and beams {b.shape} must be ({k},) like points_ned"
+                f"ping {ping_seq}: heights_m {h.shape}, beams {b.shape} and sigmas_m {sig.shape} must be "
+                f"({k},) like points_ned"
             )
+        if (sig < 0).any() or np.isinf(sig).any():
+            raise StoreInputError(f"ping {ping_seq}: sigmas_m must be finite and >= 0 m (NaN: unknown)")
         if not (np.isfinite(p).all() and np.isfinite(h).all()):
             raise StoreInputError(f"ping {ping_seq}: points_ned and heights_m must be finite")
         if int(ping_seq) < 0:
@@ -332,10 +354,12 @@ class MapStore:
                     p[:, 1].tolist(),
                     p[:, 2].tolist(),
                     h.tolist(),
+                    [None if math.isnan(v) else v for v in sig.tolist()],
                     strict=True,
                 )
                 db.executemany(
-                    "INSERT INTO points (line, beam, n, e, d, height) VALUES (?,?,?,?,?,?)", rows
+                    "INSERT INTO points (line, beam, n, e, d, height, height_sigma) VALUES (?,?,?,?,?,?,?)",
+                    rows,
                 )
                 if not self._pending:
                     self._pending_since = self._clock()
@@ -457,6 +481,8 @@ class MapStore:
             )
             top = [None if not math.isfinite(v) else v for v in cells.top_height.tolist()]
             mx = [None if not math.isfinite(v) else v for v in cells.max_height.tolist()]
+            ts = cells.top_sigma if cells.top_sigma is not None else np.full(len(cells), np.nan)
+            tsig = [None if not math.isfinite(v) else v for v in ts.tolist()]
             rows = zip(
                 cells.i.tolist(),
                 cells.j.tolist(),
@@ -467,9 +493,14 @@ class MapStore:
                 cells.support.tolist(),
                 cells.lines.tolist(),
                 mx,
+                tsig,
                 strict=True,
             )
-            self._db.executemany("INSERT OR REPLACE INTO cells VALUES (?,?,?,?,?,?,?,?,?)", rows)
+            self._db.executemany(
+                "INSERT OR REPLACE INTO cells (i, j, north, east, top, count, support, lines, max_height, "
+                "top_sigma) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                rows,
+            )
         except sqlite3.Error as exc:
             raise StoreError(f"{self.path}: cannot save grid cells: {exc}") from exc
 
@@ -518,7 +549,7 @@ class MapStore:
         self, where: str = "1", args: tuple = (), order: str = "p.rowid", limit: int | None = None
     ):
         cur = self._conn().execute(
-            "SELECT s.ping_seq, p.beam, p.line, p.n, p.e, p.d, p.height "
+            "SELECT s.ping_seq, p.beam, p.line, p.n, p.e, p.d, p.height, p.height_sigma "
             f"FROM points p JOIN scanlines s ON s.line = p.line WHERE {where} ORDER BY {order}"
             + ("" if limit is None else f" LIMIT {int(limit)}"),
             args,
@@ -526,14 +557,19 @@ class MapStore:
         parts = []
         while batch := cur.fetchmany(_READ_BATCH):
             parts.append(np.array(batch, dtype=np.float64))
-        a = np.concatenate(parts) if parts else np.empty((0, 7))
+        a = np.concatenate(parts) if parts else np.empty((0, 8))
         return a[:, :3].astype(np.int64), a[:, 3:]
 
     def points(self, dives: str = "all") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The stored points of ``dives`` ("all", "this" or a dive id): ``(points_ned (K,3) m,
-        heights_m (K,), ping_seq (K,), beams (K,))``."""
+        heights_m (K,), ping_seq (K,), beams (K,))``; their σ: :meth:`height_sigmas`."""
         ids, v = self._read_points(*self._dive_filter(dives, "s.dive"))
         return v[:, :3], v[:, 3], ids[:, 0], ids[:, 1]
+
+    def height_sigmas(self, dives: str = "all") -> np.ndarray:
+        """The height σ (m, NaN where not known) of the points :meth:`points` gives, in its order."""
+        _, v = self._read_points(*self._dive_filter(dives, "s.dive"))
+        return v[:, 4]
 
     def query_region(
         self, n0: float, n1: float, e0: float, e1: float, dives: str = "all", limit: int | None = None
@@ -569,13 +605,13 @@ class MapStore:
         grid = HeightGrid(cell_size_m, **grid_options)
         cond, args = self._dive_filter(dives, "s.dive")
         cur = self._conn().execute(
-            "SELECT p.line, p.n, p.e, p.d, p.height FROM points p JOIN scanlines s ON s.line = p.line "
-            f"WHERE {cond} ORDER BY p.line, p.rowid",
+            "SELECT p.line, p.n, p.e, p.d, p.height, p.height_sigma FROM points p "
+            f"JOIN scanlines s ON s.line = p.line WHERE {cond} ORDER BY p.line, p.rowid",
             args,
         )
         while batch := cur.fetchmany(_READ_BATCH):
-            a = np.array(batch, dtype=np.float64)
-            grid.add(a[:, 1:4], a[:, 4], a[:, 0].astype(np.int64))
+            a = np.array(batch, dtype=np.float64)  # NULL σ reads as NaN
+            grid.add(a[:, 1:4], a[:, 4], a[:, 0].astype(np.int64), a[:, 5])
         cond, args = self._dive_filter(dives)
         lines = self._conn().execute(f"SELECT line FROM scanlines WHERE {cond}", args).fetchall()
         grid.pings.update(r[0] for r in lines)  # lines without points were mapped too
@@ -584,16 +620,17 @@ class MapStore:
     def load_cells(self) -> tuple[MapCells, float | None]:
         """The grid as last saved: ``(MapCells sorted by i then j, cell_size_m or None if never saved)``."""
         rows = self._conn().execute(
-            "SELECT i, j, north, east, top, count, support, lines, max_height FROM cells ORDER BY i, j"
+            "SELECT i, j, north, east, top, count, support, lines, max_height, top_sigma FROM cells "
+            "ORDER BY i, j"
         )
         a = np.array(
             [tuple(np.nan if x is None else x for x in r) for r in rows.fetchall()], dtype=np.float64
         )
-        a = a.reshape(-1, 9)
+        a = a.reshape(-1, 10)
         saved = self._meta("cell_size_m")
         cells = MapCells(
             north=a[:, 2], east=a[:, 3], top_height=a[:, 4], count=a[:, 5].astype(np.int64),
             support=a[:, 6].astype(np.int64), lines=a[:, 7].astype(np.int64), max_height=a[:, 8],
-            i=a[:, 0].astype(np.int64), j=a[:, 1].astype(np.int64),
+            i=a[:, 0].astype(np.int64), j=a[:, 1].astype(np.int64), top_sigma=a[:, 9],
         )  # fmt: skip
         return cells, None if saved is None else float(saved)

@@ -241,6 +241,7 @@ def golden_messages() -> dict[type[S.Message], S.Message]:
         points_body_m=np.array([[8.5, -1.25, 7.5], [9.0, 0.25, 7.75], [9.5, 1.75, 8.0]]),
         heights_m=np.array([0.35, 0.55, 0.45]),
         detection_possible=True,
+        heights_sigma_m=np.array([0.0125, 0.03125, 0.0625]),
     )
     build(
         S.MapSummary,

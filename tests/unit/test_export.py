@@ -60,7 +60,8 @@ def test_las_header_fields_and_round_trip_without_an_origin(tmp_path):
     pts, h, seq = cloud()
     stamps = 1_700_000_000_000_000_000 + seq * 100_000_000  # 2023-11-14, UTC ns
     path = tmp_path / "map.las"
-    out = export_las(path, pts, h, ping_seq=seq, stamps_ns=stamps, created=dt.date(2024, 3, 1))
+    sig = np.where(np.arange(len(h)) % 5 == 0, np.nan, 0.01 + 0.001 * np.arange(len(h)))
+    out = export_las(path, pts, h, ping_seq=seq, stamps_ns=stamps, sigmas=sig, created=dt.date(2024, 3, 1))
     assert out.crs is None and out.n_points == len(h) and out.point_format == 7
     assert any("no geodetic origin" in w for w in out.warnings)
     raw = path.read_bytes()
@@ -72,7 +73,7 @@ def test_las_header_fields_and_round_trip_without_an_origin(tmp_path):
     assert struct.unpack_from("<HH", raw, 90) == (61, 2024)  # creation day of year, year
     assert struct.unpack_from("<H", raw, 94)[0] == 375  # LAS 1.4 header size
     assert raw[104] == 7  # point format 7 ...
-    assert struct.unpack_from("<H", raw, 105)[0] == 36 + 8 + 8  # ... 36 bytes + depth f8 + ping_seq i8
+    assert struct.unpack_from("<H", raw, 105)[0] == 36 + 3 * 8  # 36 bytes + depth, ping_seq, height_sigma
     assert struct.unpack_from("<I", raw, 107)[0] == 0  # legacy count: 0 for formats 6-10
     assert struct.unpack_from("<Q", raw, 247)[0] == len(h)  # 64-bit point count
     assert struct.unpack_from("<3d", raw, 131) == (0.001, 0.001, 0.001)
@@ -86,6 +87,7 @@ def test_las_header_fields_and_round_trip_without_an_origin(tmp_path):
     np.testing.assert_allclose(xyz, np.column_stack([pts[:, 1], pts[:, 0], h]), atol=5e-4 + 1e-9)
     np.testing.assert_array_equal(las.depth, pts[:, 2])
     np.testing.assert_array_equal(las.ping_seq, seq)
+    np.testing.assert_array_equal(las.height_sigma, sig)  # NaN where not known
     np.testing.assert_array_equal(las.point_source_id, seq)
     # 2023 is after the 2017 leap second: GPS = POSIX - 315964800 + 18 s; LAS stores GPS - 1e9
     np.testing.assert_allclose(las.gps_time, stamps * 1e-9 - 315_964_800 + 18 - 1e9, rtol=0, atol=1e-6)
@@ -215,3 +217,6 @@ def test_grid_csv_round_trip_and_header(tmp_path):
     np.testing.assert_allclose(back[np.isfinite(back)], values[np.isfinite(values)], atol=5e-5)
     with pytest.raises(ExportError, match="does not match"):
         export_grid_csv(path, values, [0, 1, 0, 1], cell)
+    export_grid_csv(path, values * 0.1, extent, cell, values_meaning="1-sigma of the top (m)")
+    assert "values=1-sigma of the top (m); empty=nan" in path.read_text().splitlines()[0]
+    np.testing.assert_allclose(read_grid_csv(path)[0], values * 0.1, atol=5e-5)

@@ -211,23 +211,23 @@ def grid_inputs():
     h = np.where(np.hypot(n - 152, e - 83) < 1.0, 0.8, 0.05) + rng.normal(0, 0.01, k)
     pts = np.column_stack([n, e, 30.0 - h])[keep]
     lines = (np.arange(k) // 100)[keep]
-    g.add(pts, h[keep], lines)
+    g.add(pts, h[keep], lines, rng.uniform(0.01, 0.05, k)[keep])
     image = g.grid()
     counts = g.grid(image.extent, field="count").values
     sigma = cell_height_sigma(pts, h[keep], lines, image.extent, image.cell_size)
-    return image, counts, sigma
+    return image, counts, sigma, g.grid(image.extent, field="top_sigma").values
 
 
 def test_geotiff_in_the_local_crs_places_each_cell_centre(tmp_path):
-    (values, extent, c), counts, sigma = grid_inputs()
+    (values, extent, c), counts, sigma, top_sigma = grid_inputs()
     path = tmp_path / "map.tif"
-    out = export_geotiff(path, values, extent, c, OSLO, counts=counts, sigma=sigma)
+    out = export_geotiff(path, values, extent, c, OSLO, counts=counts, sigma=sigma, top_sigma=top_sigma)
     assert out.fit_residual_m == 0.0
     rows, cols = values.shape
     with rasterio.open(path) as ds:
-        assert (ds.count, ds.height, ds.width) == (3, rows, cols)
-        assert ds.dtypes == ("float32",) * 3 and math.isnan(ds.nodata)
-        assert ds.descriptions == ("height_m", "count", "sigma_m")
+        assert (ds.count, ds.height, ds.width) == (4, rows, cols)
+        assert ds.dtypes == ("float32",) * 4 and math.isnan(ds.nodata)
+        assert ds.descriptions == ("height_m", "count", "sigma_m", "top_sigma_m")
         crs = CRS.from_wkt(ds.crs.to_wkt())
         band = ds.read()
         to_geo = Transformer.from_crs(crs, 4326, always_xy=True)
@@ -239,23 +239,30 @@ def test_geotiff_in_the_local_crs_places_each_cell_centre(tmp_path):
             lat_g, lon_g = geodetic_by_geodesic(OSLO, north, east)
             _, _, miss = GEOD.inv(lon, lat, lon_g, lat_g)
             assert miss < 1e-3
-            for b, ref in enumerate((values, counts, sigma)):
+            for b, ref in enumerate((values, counts, sigma, top_sigma)):
                 v = band[b, row, col]
                 assert (np.isnan(v) and np.isnan(ref[r, col])) or v == pytest.approx(ref[r, col], abs=1e-6)
     np.testing.assert_array_equal(np.isnan(band[0]), np.isnan(values[::-1]))
     np.testing.assert_allclose(band[1][::-1], counts, equal_nan=True)
     assert np.isfinite(band[2]).sum() > 10  # 100-point lines over 0.25 m cells: several lines per cell
+    np.testing.assert_allclose(band[3][::-1], top_sigma, rtol=1e-6, equal_nan=True)
+    assert np.array_equal(np.isfinite(band[3]), np.isfinite(band[0]))  # every top has its σ here
 
 
 def test_geotiff_in_utm_rotates_by_the_meridian_convergence(tmp_path):
-    (values, extent, c), counts, sigma = grid_inputs()
+    (values, extent, c), counts, sigma, _ = grid_inputs()
     path = tmp_path / "map_utm.tif"
     out = export_geotiff(path, values, extent, c, OSLO, counts=counts, crs="utm")
     assert out.fit_residual_m < 1e-4
     rows, cols = values.shape
     with rasterio.open(path) as ds:
         assert CRS.from_wkt(ds.crs.to_wkt()) == CRS.from_epsg(32632)
-        assert ds.descriptions == ("height_m", "count", "sigma_m (not provided)")
+        assert ds.descriptions == (
+            "height_m",
+            "count",
+            "sigma_m (not provided)",
+            "top_sigma_m (not provided)",
+        )
         assert np.isnan(ds.read(3)).all()
         to_utm = Transformer.from_crs(4326, 32632, always_xy=True)
         for row, col in [(0, 0), (rows - 1, cols - 1), (5, 2)]:
@@ -282,7 +289,7 @@ def test_geotiff_in_utm_rotates_by_the_meridian_convergence(tmp_path):
 
 
 def test_geotiff_bad_input_raises_a_typed_error(tmp_path):
-    (values, extent, c), counts, _ = grid_inputs()
+    (values, extent, c), counts, _, _ = grid_inputs()
     with pytest.raises(ExportError, match="geodetic origin") as info:
         export_geotiff(tmp_path / "x.tif", values, extent, c, None)
     assert isinstance(info.value, FlsightError)

@@ -260,5 +260,60 @@ def test_a_version_1_file_is_migrated_with_its_lines_kept(tmp_path):
         np.testing.assert_allclose(h[:24], scanline(0)[1])
         assert store.add_scanline(0, 5000, *scanline(0)).stored  # the new dive's ping 0 is its own
     db = sqlite3.connect(path)
-    assert db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()[0] == "2"
+    assert db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()[0] == "3"
     assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def test_a_version_2_file_gains_the_sigma_columns_and_keeps_its_points(tmp_path):
+    """Issue 15 item 7: a map written before σ (schema 2) opens, its points and cells with σ unknown
+    (NaN), and the lines stored after carry theirs into the rebuilt grid and the saved cells."""
+    path = tmp_path / "v2.db"
+    db = sqlite3.connect(path)
+    db.executescript(
+        """
+        CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+        INSERT INTO meta VALUES ('schema_version', '2');
+        CREATE TABLE scanlines (
+            line INTEGER PRIMARY KEY, dive TEXT NOT NULL, ping_seq INTEGER NOT NULL,
+            stamp_ns INTEGER NOT NULL, n_points INTEGER NOT NULL, UNIQUE (dive, ping_seq));
+        CREATE TABLE points (
+            line INTEGER NOT NULL, beam INTEGER NOT NULL,
+            n REAL NOT NULL, e REAL NOT NULL, d REAL NOT NULL, height REAL NOT NULL);
+        CREATE TABLE cells (
+            i INTEGER NOT NULL, j INTEGER NOT NULL, north REAL NOT NULL, east REAL NOT NULL, top REAL,
+            count INTEGER NOT NULL, support INTEGER NOT NULL, lines INTEGER NOT NULL, max_height REAL,
+            PRIMARY KEY (i, j)) WITHOUT ROWID;
+        INSERT INTO cells VALUES (1, 2, 0.15, 0.25, 0.3, 4, 3, 3, 0.35);
+        """
+    )
+    pts, h, beams = scanline(0)
+    db.execute("INSERT INTO scanlines VALUES (1, 'd1', 0, 0, ?)", (len(h),))
+    db.executemany(
+        "INSERT INTO points VALUES (?,?,?,?,?,?)",
+        [(1, int(b), *map(float, p), float(x)) for p, x, b in zip(pts, h, beams, strict=True)],
+    )
+    db.commit()
+    db.close()
+    with MapStore(path, dive="d1") as store:
+        cells, _ = store.load_cells()
+        assert cells.top_height[0] == 0.3 and np.isnan(cells.top_sigma[0])
+        pts1, h1, beams1 = scanline(1)
+        sig = np.linspace(0.01, 0.05, len(h1))
+        assert store.add_scanline(1, 100, pts1, h1, beams1, sig).stored
+        store.commit()
+        grid = store.load_grid(0.1, min_support=1)
+        cells = grid.cells()
+        ok = np.isfinite(cells.top_sigma)
+        assert ok.any() and set(np.round(cells.top_sigma[ok], 6)) <= set(np.round(sig, 6))
+        store.save_cells(cells, 0.1)
+        store.commit()
+        back, _ = store.load_cells()
+        saved = {(int(i), int(j)): v for i, j, v in zip(back.i, back.j, back.top_sigma, strict=True)}
+        assert len(saved) == len(cells) + 1 and np.isnan(saved.pop((1, 2)))  # the old cell, kept
+        got = np.array([saved[(int(i), int(j))] for i, j in zip(cells.i, cells.j, strict=True)])
+        np.testing.assert_array_equal(got, cells.top_sigma)
+        with pytest.raises(StoreInputError, match="sigmas_m must be finite and >= 0"):
+            store.add_scanline(2, 200, pts1, h1, beams1, -sig)
+    db = sqlite3.connect(path)
+    assert db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()[0] == "3"
+    assert db.execute("SELECT COUNT(*) FROM points WHERE height_sigma IS NULL").fetchone()[0] == len(h)
