@@ -2,7 +2,7 @@
 
 ``tests/unit/golden_legacy/flsight.mapping.ScanLine.v1.before-sigma.msgpack.hex`` is the golden ScanLine
 payload as committed before ``heights_sigma_m`` existed (the bytes of
-``tests/unit/golden/flsight.mapping.ScanLine.v1.msgpack.hex`` at commit b4ef6f0).
+``tests/unit/golden/flsight.mapping.ScanLine.v1.msgpack.hex`` at commit 74da6bf).
 """
 
 from __future__ import annotations
