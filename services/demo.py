@@ -253,8 +253,14 @@ def map_results(
     objects = []
     for obj in truth.objects:
         inside = _inside_footprint(obj, cells.north, cells.east, 0.0)
-        tops = cells.top_height[inside]
-        est = object_top_height(tops[np.isfinite(tops)])
+        known = inside & np.isfinite(cells.top_height)
+        tops = cells.top_height[known]
+        est = object_top_height(tops)
+        sigma = None
+        if est is not None:  # the mapper's σ of the cells that make the height (its top face)
+            face = cells.top_sigma[known][tops >= float(np.percentile(tops, 95)) - 0.03]
+            face = face[np.isfinite(face)]
+            sigma = float(np.median(face)) if face.size else None
         objects.append(
             {
                 "id": obj.id,
@@ -263,6 +269,7 @@ def map_results(
                 "true_height_m": round(float(obj.top_height_m), 4),
                 "est_height_m": None if est is None else round(est, 4),
                 "height_error_m": None if est is None else round(est - float(obj.top_height_m), 4),
+                "est_height_sigma_m": None if sigma is None else round(sigma, 4),
             }
         )
     h = rec.health.get("seafloor_mapper")
@@ -581,8 +588,8 @@ def render_report(s: dict[str, Any]) -> str:
             "",
             "## Objects: true against mapped height",
             "",
-            "| object | shape | true height (m) | mapped height (m) | error (m) | trigger |",
-            "|---|---|---|---|---|---|",
+            "| object | shape | true height (m) | mapped height (m) | its σ (m) | error (m) | trigger |",
+            "|---|---|---|---|---|---|---|",
         ]
         clutter = [o for o in s["objects"] if o.get("clutter")]
         for o in s["objects"]:
@@ -590,6 +597,7 @@ def render_report(s: dict[str, Any]) -> str:
                 continue
             est = "not seen" if o["est_height_m"] is None else f"{o['est_height_m']:.3f}"
             err = "" if o["height_error_m"] is None else f"{o['height_error_m']:+.3f}"
+            sig = "" if o.get("est_height_sigma_m") is None else f"{o['est_height_sigma_m']:.3f}"
             if "triggered" not in o:
                 trig = "n/a"
             elif o["triggered"]:
@@ -599,7 +607,22 @@ def render_report(s: dict[str, Any]) -> str:
             else:
                 trig = "no"
             shape = o["shape"] + (" (clutter)" if o.get("clutter") else "")
-            lines.append(f"| {o['id']} | {shape} | {o['true_height_m']:.3f} | {est} | {err} | {trig} |")
+            true = f"{o['true_height_m']:.3f}"
+            lines.append(f"| {o['id']} | {shape} | {true} | {est} | {sig} | {err} | {trig} |")
+        scored = [
+            o
+            for o in s["objects"]
+            if not o.get("clutter") and o["height_error_m"] is not None and o.get("est_height_sigma_m")
+        ]
+        if scored:
+            within = sum(abs(o["height_error_m"]) <= 2 * o["est_height_sigma_m"] for o in scored)
+            lines += [
+                "",
+                f"Height errors within 2σ: {within} of {len(scored)}. The σ is the mapper's, propagated from "
+                "navigation's altitude σ, the attitude and tilt σ it is configured with and the range cell "
+                "(services/common/geometry.py height_sigma); a bias of the extraction (a beam's tails) is "
+                "not in it.",
+            ]
         if clutter:
             top = max(o["true_height_m"] for o in clutter)
             hit = [o["id"] for o in clutter if o.get("triggered")]

@@ -68,6 +68,7 @@ FIGURES: list[tuple[str, str, str]] = [
     ("heights.mean_abs_error_m", "height error, mean abs over objects (m)", "max"),
     ("heights.worst_abs_error_m", "height error, worst object abs (m)", "max"),
     ("heights.mean_error_m", "height error, mean signed (m)", "abs"),
+    ("heights.share_within_2sigma", "height errors within 2σ of the mapper's σ (share)", "min"),
     ("heights.not_seen", "objects not mapped", "max"),
     ("triggers.objects_triggered", "objects triggered", "min"),
     ("triggers.objects_missed", "objects missed", "max"),
@@ -262,6 +263,12 @@ def object_figures(objects: Sequence[dict[str, Any]] | None) -> dict[str, Any]:
         wid, we = max(errs, key=lambda x: abs(x[1]))
         row["heights.worst_abs_error_m"] = _round(abs(we))
         row["heights.worst_object"] = wid
+    sig = [o for o in real if o.get("height_error_m") is not None and o.get("est_height_sigma_m")]
+    row["heights.share_within_2sigma"] = (
+        _round(sum(abs(o["height_error_m"]) <= 2 * o["est_height_sigma_m"] for o in sig) / len(sig))
+        if sig
+        else None
+    )
     if any("triggered" in o for o in objects):
         hit = [o for o in real if o.get("triggered")]
         pos = [

@@ -63,7 +63,7 @@ def test_a_demo_recording_maps_as_the_live_demo_did(tmp_path):
         d = np.hypot(*(np.subtract(t["position_ned_m"][:2], live_last[tid]["position_ned_m"][:2])))
         assert d <= 0.05, f"{tid}: {t['position_ned_m']} against {live_last[tid]['position_ned_m']}"
     assert s["triggers"]["raised"] == len({t["trigger_id"] for t in mine})
-    for name in ("map.las", "map.ply", "grid.csv", "heightmap.png"):
+    for name in ("map.las", "map.ply", "grid.csv", "grid_sigma.csv", "heightmap.png"):
         assert (out / "export" / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     assert "run completed" in report and "![height map](export/heightmap.png)" in report
@@ -80,9 +80,13 @@ def test_a_demo_recording_maps_as_the_live_demo_did(tmp_path):
     import laspy
     import rasterio
 
-    assert laspy.read(geo / "map.las").header.parse_crs().to_epsg() == 32629  # UTM 29 N holds 7.25 W
+    las = laspy.read(geo / "map.las")
+    assert las.header.parse_crs().to_epsg() == 32629  # UTM 29 N holds 7.25 W
+    sig = np.asarray(las.height_sigma)  # each point's height σ came through the bus and the store
+    assert np.isfinite(sig).all() and 0.001 < float(np.median(sig)) < 0.5
     with rasterio.open(geo / "map.tif") as tif:
-        assert tif.count == 3 and tif.crs is not None
+        assert tif.count == 4 and tif.crs is not None
+        assert tif.descriptions[3] == "top_sigma_m" and np.isfinite(tif.read(4)).any()
 
 
 def test_damaged_and_whole_files_run_as_dives_at_once_and_the_damage_is_named(tmp_path):

@@ -127,6 +127,9 @@ def test_a_read_only_store_degrades_the_mapper_until_it_can_write(bus, start_ser
     sim = Simulation("wave-basin")
     pings = [_ping_messages(sim, k) for k in range(60, 70)]
     db = disk.path / "map.sqlite"
+    # room for the first run to close cleanly: on 384k its last checkpoint found the disk full (5 lines
+    # at one commit each, with the points' σ), left the WAL, and the read-only file then opened from it
+    disk.remount("size=4m")
     lines, sub = _collect_scanlines(bus)
     mapper = start_service("seafloor_mapper", f"db_path:{db}", "commit_every_lines:1", "health_period_s:0.1")
     for seq in range(5):

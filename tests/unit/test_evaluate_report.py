@@ -55,9 +55,9 @@ def test_cli_refuses_a_bad_grid_before_any_run(tmp_path, capsys):
 
 OBJECTS = [
     {"id": "a", "clutter": False, "height_error_m": 0.02, "triggered": True, "trigger_count": 1,
-     "trigger_position_error_m": 0.10},
+     "trigger_position_error_m": 0.10, "est_height_sigma_m": 0.0125},
     {"id": "b", "clutter": False, "height_error_m": -0.05, "triggered": True, "trigger_count": 2,
-     "trigger_position_error_m": 0.30},
+     "trigger_position_error_m": 0.30, "est_height_sigma_m": 0.02},
     {"id": "c", "clutter": False, "height_error_m": None, "triggered": False, "trigger_count": 0,
      "trigger_position_error_m": None},
     {"id": "rock", "clutter": True, "height_error_m": 0.5, "triggered": True, "trigger_count": 1,
@@ -72,6 +72,7 @@ def test_object_figures_aggregate_the_real_objects():
     assert f["heights.mean_abs_error_m"] == pytest.approx(0.035)
     assert f["heights.mean_error_m"] == pytest.approx(-0.015)
     assert f["heights.worst_abs_error_m"] == pytest.approx(0.05) and f["heights.worst_object"] == "b"
+    assert f["heights.share_within_2sigma"] == pytest.approx(0.5)  # 0.02 <= 0.025; 0.05 > 0.04
     assert (f["triggers.objects_triggered"], f["triggers.objects_missed"]) == (2, 1)
     assert f["triggers.missed_objects"] == "c" and f["triggers.objects_multiple"] == 1
     assert f["triggers.position_error_mean_m"] == pytest.approx(0.2)
