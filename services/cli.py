@@ -123,6 +123,8 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
         overrides.append(f"web_port:{args.port}")
     if args.role is not None:
         overrides.append(f"role:{args.role}")
+    if args.foxglove is not None:
+        overrides.append(f"foxglove_port:{args.foxglove}")
     settings = load_settings(MonitorSettings, "topside", args, overrides=overrides)
     setup_logging(settings.log_level)
     monitor = Monitor(settings)  # Monitor.run installs handlers of its own; these are the command's
@@ -461,6 +463,15 @@ def build_parser() -> argparse.ArgumentParser:
     add_common_flags(s)
     s.add_argument("--port", type=int, default=None, help="Dashboard port (default 8765; 0: any free port).")
     s.add_argument("--role", choices=["auto", "operator", "watcher"], default=None, help="Dashboard role.")
+    s.add_argument(
+        "--foxglove",
+        type=int,
+        nargs="?",
+        const=8766,
+        default=None,
+        metavar="PORT",
+        help="Also serve the live channels to Foxglove on ws://127.0.0.1:PORT (default 8766; read-only).",
+    )
     s.set_defaults(func=_cmd_monitor)
 
     s = sub.add_parser("record", help="Write every message of a vehicle's bus to MCAP until Ctrl-C.")

@@ -540,33 +540,40 @@ class FoxgloveWriter:
     Same interface as :class:`services.sensor_bridge.recording.McapRecorder` (``write(key, payload,
     encoding, log_time_ns, publish_time_ns)``, ``count``, ``close``), so ``flsight record --profile
     foxglove`` writes through it; :meth:`write_message` takes a message already decoded. Counts go to
-    ``report`` (a :class:`ConvertReport`).
+    ``report`` (a :class:`ConvertReport`). ``path`` None: no MCAP; the channels go to whatever sink
+    :attr:`context` has (``flsight monitor --foxglove``: foxglove-sdk's WebSocket server,
+    :mod:`services.topside.foxglove_live`). Not thread-safe: one thread writes.
     """
 
     def __init__(
         self,
-        path: str | Path,
+        path: str | Path | None,
         metadata: dict[str, str] | None = None,
         *,
         fan_size_px: int = FAN_SIZE_PX,
         report: ConvertReport | None = None,
     ) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.report = report or ConvertReport(profile="foxglove", output=str(self.path))
+        self.path = None if path is None else Path(path)
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.report = report or ConvertReport(profile="foxglove", output=str(self.path or "live"))
         self.fan_size_px = int(fan_size_px)
         self._ctx = Context()
         # LZ4 chunks: cheaper to write than the SDK's default zstd (the images are most of the bytes, and
         # the fans are PNG already), and Foxglove reads both; compression_threads=0: on this thread (no
         # thread per core on a vehicle)
-        options = MCAPWriteOptions(compression=MCAPCompression.Lz4, compression_threads=0)
-        self._writer = open_mcap(self.path, allow_overwrite=True, context=self._ctx, writer_options=options)
-        meta = {
-            "profile": "foxglove",
-            "frames": f"{FRAME_ENU} -> {FRAME_WORLD} -> {FRAME_BODY} -> {FRAME_SONAR}",
-        }
-        meta.update({k: str(v) for k, v in (metadata or {}).items()})
-        self._writer.write_metadata("flsight", meta)
+        self._writer = None
+        if self.path is not None:
+            options = MCAPWriteOptions(compression=MCAPCompression.Lz4, compression_threads=0)
+            self._writer = open_mcap(
+                self.path, allow_overwrite=True, context=self._ctx, writer_options=options
+            )
+            meta = {
+                "profile": "foxglove",
+                "frames": f"{FRAME_ENU} -> {FRAME_WORLD} -> {FRAME_BODY} -> {FRAME_SONAR}",
+            }
+            meta.update({k: str(v) for k, v in (metadata or {}).items()})
+            self._writer.write_metadata("flsight", meta)
         self._channels: dict[str, Any] = {}
         self._geoms: dict[tuple, FanGeometry] = {}
         self._tilts: dict[str, float] = {}
@@ -746,7 +753,13 @@ class FoxgloveWriter:
                 self.report.skip(f"{type(exc).__name__} on the last map of {prefix}: {exc}")
         for ch in self._channels.values():
             ch.close()
-        self._writer.close()
+        if self._writer is not None:
+            self._writer.close()
+
+    @property
+    def context(self) -> Context:
+        """The foxglove-sdk context the channels log to (its sinks: the MCAP file, a server)."""
+        return self._ctx
 
     def __enter__(self) -> FoxgloveWriter:
         return self

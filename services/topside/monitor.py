@@ -18,6 +18,10 @@ What crosses the link, and how it copes with losing it:
   below which the monitor has every trigger: whatever was raised while the link was down arrives
   once, and a trigger heard both live and from the store is one row (:mod:`.state`).
 
+With ``foxglove_port`` (``flsight monitor --foxglove``) every message received, and the polled map
+grid, also goes live to Foxglove through foxglove-sdk's WebSocket server, read-only and on loopback
+(:mod:`services.interop.foxglove_live`).
+
 Downsampling for a slow link happens twice: the vehicle router sends sonar frames to topside links at
 most ``sonar_frame_hz`` (its ``topside_link`` settings, ``services.common.config.TopsideLinkSettings``),
 and the monitor keeps every ``frame_every``-th frame it receives and serves it as a JPEG of
@@ -122,6 +126,13 @@ class MonitorSettings(ServiceSettings, DashboardSettings):
         description="Operator identity in commands when not logged in (an id: letters, digits, '_', '-').",
     )
     web_root: str | None = Field(None, description="Serve the page from this folder (development).")
+    foxglove_port: int | None = Field(
+        None,
+        ge=0,
+        le=65535,
+        description="Serve what the monitor receives to Foxglove on ws://127.0.0.1:PORT (0: any free "
+        "port; None: off): read-only, loopback only (services.interop.foxglove_live).",
+    )
     web_hosts: list[str] = Field(
         default_factory=list,
         description="Host names the dashboard answers to besides localhost, 127.0.0.1 and web_host "
@@ -146,8 +157,11 @@ class MonitorSettings(ServiceSettings, DashboardSettings):
 class Monitor:
     """The monitor process: Zenoh session, poller thread and web server around a :class:`FleetState`."""
 
-    def __init__(self, settings: MonitorSettings) -> None:
+    def __init__(self, settings: MonitorSettings, live: Any | None = None) -> None:
+        """``live``: a sink with ``offer(key, msg)`` and ``close()`` that gets every decoded message and map
+        grid (:class:`services.interop.foxglove_live.FoxgloveLive`); default: :func:`live_sink`."""
         self.settings = settings
+        self.live = live if live is not None else live_sink(settings)
         self.keys = Keys(settings.vehicle_id)
         self.state = FleetState(
             frame_every=settings.frame_every, gap_s=settings.gap_s, link_down_s=settings.link_down_s
@@ -211,6 +225,8 @@ class Monitor:
             log.warning("%s", exc)
             return
         self.state.on_message(key, msg, now)
+        if self.live is not None:
+            self.live.offer(key, msg)
 
     def _on_token(self, sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).split("/")
@@ -273,6 +289,8 @@ class Monitor:
                 )
                 if grids:
                     self.state.on_grid(vid, grids[-1], time.monotonic())
+                    if self.live is not None:
+                        self.live.offer(keys.mapper_map, grids[-1])
 
     def _query(self, selector: str, cls: type, timeout: float) -> list:
         assert self.session is not None
@@ -390,6 +408,18 @@ class Monitor:
         if self.session is not None:
             self.session.close()
             self.session = None
+        if self.live is not None:
+            live, self.live = self.live, None
+            live.close()
+
+
+def live_sink(settings: MonitorSettings) -> Any | None:
+    """The Foxglove live server of ``settings.foxglove_port``, None when it is not set."""
+    if settings.foxglove_port is None:
+        return None
+    from ..interop.foxglove_live import FoxgloveLive  # foxglove-sdk loads only when asked for
+
+    return FoxgloveLive(settings.foxglove_port)
 
 
 def main(settings: MonitorSettings) -> int:
