@@ -123,11 +123,14 @@ def _cmd_monitor(args: argparse.Namespace) -> int:
         overrides.append(f"web_port:{args.port}")
     if args.role is not None:
         overrides.append(f"role:{args.role}")
-    if args.foxglove is not None:
-        overrides.append(f"foxglove_port:{args.foxglove}")
     settings = load_settings(MonitorSettings, "topside", args, overrides=overrides)
     setup_logging(settings.log_level)
-    monitor = Monitor(settings)  # Monitor.run installs handlers of its own; these are the command's
+    live = None
+    if args.foxglove is not None:  # foxglove-sdk loads only when asked for
+        from .interop.foxglove_live import FoxgloveLive
+
+        live = FoxgloveLive(args.foxglove)
+    monitor = Monitor(settings, live)  # Monitor.run installs handlers of its own; these are the command's
     _connecting("monitor", settings.zenoh)
     _stop.wait_for(monitor.start, name="monitor-start")  # connecting: a signal leaves at once
     try:

@@ -18,9 +18,9 @@ What crosses the link, and how it copes with losing it:
   below which the monitor has every trigger: whatever was raised while the link was down arrives
   once, and a trigger heard both live and from the store is one row (:mod:`.state`).
 
-With ``foxglove_port`` (``flsight monitor --foxglove``) every message received, and the polled map
-grid, also goes live to Foxglove through foxglove-sdk's WebSocket server, read-only and on loopback
-(:mod:`services.interop.foxglove_live`).
+Given a live sink (``flsight monitor --foxglove``: :mod:`services.interop.foxglove_live`, built by the
+command and handed in, so the monitor imports nothing of interop), every message received, and the
+polled map grid, also goes to it: Foxglove, through foxglove-sdk's WebSocket server.
 
 Downsampling for a slow link happens twice: the vehicle router sends sonar frames to topside links at
 most ``sonar_frame_hz`` (its ``topside_link`` settings, ``services.common.config.TopsideLinkSettings``),
@@ -126,13 +126,6 @@ class MonitorSettings(ServiceSettings, DashboardSettings):
         description="Operator identity in commands when not logged in (an id: letters, digits, '_', '-').",
     )
     web_root: str | None = Field(None, description="Serve the page from this folder (development).")
-    foxglove_port: int | None = Field(
-        None,
-        ge=0,
-        le=65535,
-        description="Serve what the monitor receives to Foxglove on ws://127.0.0.1:PORT (0: any free "
-        "port; None: off): read-only, loopback only (services.interop.foxglove_live).",
-    )
     web_hosts: list[str] = Field(
         default_factory=list,
         description="Host names the dashboard answers to besides localhost, 127.0.0.1 and web_host "
@@ -159,9 +152,9 @@ class Monitor:
 
     def __init__(self, settings: MonitorSettings, live: Any | None = None) -> None:
         """``live``: a sink with ``offer(key, msg)`` and ``close()`` that gets every decoded message and map
-        grid (:class:`services.interop.foxglove_live.FoxgloveLive`); default: :func:`live_sink`."""
+        grid (:class:`services.interop.foxglove_live.FoxgloveLive`), closed with the monitor; None: none."""
         self.settings = settings
-        self.live = live if live is not None else live_sink(settings)
+        self.live = live
         self.keys = Keys(settings.vehicle_id)
         self.state = FleetState(
             frame_every=settings.frame_every, gap_s=settings.gap_s, link_down_s=settings.link_down_s
@@ -411,15 +404,6 @@ class Monitor:
         if self.live is not None:
             live, self.live = self.live, None
             live.close()
-
-
-def live_sink(settings: MonitorSettings) -> Any | None:
-    """The Foxglove live server of ``settings.foxglove_port``, None when it is not set."""
-    if settings.foxglove_port is None:
-        return None
-    from ..interop.foxglove_live import FoxgloveLive  # foxglove-sdk loads only when asked for
-
-    return FoxgloveLive(settings.foxglove_port)
 
 
 def main(settings: MonitorSettings) -> int:

@@ -144,14 +144,17 @@ class MonitorProcess(ServiceProcess):
         return f"{self.url}login#token={self.secret}"
 
 
-def start_monitor(endpoints: list[str], log: Path, *cfg: str, deploy: Path | None = None) -> MonitorProcess:
-    """``python -m services.topside`` dialling ``endpoints``; returns once its web page answers."""
+def start_monitor(
+    endpoints: list[str], log: Path, *cfg: str, deploy: Path | None = None, command: list[str] | None = None
+) -> MonitorProcess:
+    """``python -m services.topside`` dialling ``endpoints`` (``command``: what follows ``python -m`` in its
+    place, e.g. ``["services.cli", "monitor", "--foxglove", "PORT"]``); returns once its web page answers."""
     port = free_port()
     secret_file = log.parent / f"dashboard-{port}.secret"
     secret = secrets.token_urlsafe(24)
     secret_file.write_text(secret + "\n")
     secret_file.chmod(0o600)
-    args = [sys.executable, "-m", "services.topside"]
+    args = [sys.executable, "-m", *(command or ["services.topside"])]
     if deploy is not None:
         args += ["--deploy", str(deploy)]
     else:

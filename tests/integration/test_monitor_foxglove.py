@@ -130,7 +130,10 @@ def test_foxglove_sees_the_vehicle_live_and_cannot_command_it(bus, start_service
     t0 = time.monotonic()
     port = free_port()
     monitor = start_monitor(
-        [bus.endpoint], tmp_path / "monitor.log", "role:operator", f"foxglove_port:{port}"
+        [bus.endpoint],
+        tmp_path / "monitor.log",
+        "role:operator",
+        command=["services.cli", "monitor", "--foxglove", str(port)],
     )
     wait_until(
         lambda: (v := monitor.vehicle()) and v["frames"]["seq"] is not None, 60, "a frame at the monitor"
