@@ -19,9 +19,9 @@ import threading
 import time
 
 import pytest
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from services.sensor_bridge.sim.simulation import Simulation
+from tests.foxglove_proto import message_class
 from tests.integration.conftest import free_port, wait_until
 from tests.integration.monitor_rig import browser_page, need_browser, start_monitor, start_vehicle
 
@@ -108,19 +108,7 @@ class BlankPage(http.server.BaseHTTPRequestHandler):
 
 def decode(channel: dict, payload_b64: str):
     """The message of a protobuf channel, from the FileDescriptorSet the server advertised with it."""
-    fds = descriptor_pb2.FileDescriptorSet.FromString(base64.b64decode(channel["schema"]))
-    pool = descriptor_pool.DescriptorPool()
-    pending = list(fds.file)
-    while pending:  # dependencies first, whatever order the set lists them in
-        left = []
-        for f in pending:
-            try:
-                pool.Add(f)
-            except TypeError:
-                left.append(f)
-        assert len(left) < len(pending), "unresolvable descriptor set"
-        pending = left
-    cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(channel["schemaName"]))
+    cls = message_class(base64.b64decode(channel["schema"]), channel["schemaName"])
     return cls.FromString(base64.b64decode(payload_b64))
 
 

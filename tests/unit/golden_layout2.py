@@ -458,3 +458,16 @@ def value_at(message: BaseModel, field: str) -> Any:
 
 if __name__ == "__main__":
     sys.exit(main(sys.argv[1:]))
+
+
+def assert_fields_equal(old: S.Message, new: S.Message, *, but: tuple[str, ...] = ()) -> None:
+    """Every field of ``old`` equals ``new``'s (arrays element for element), but the fields ``but``: what
+    a legacy payload's decode is checked with against today's golden message (fields added since)."""
+    for name in type(new).model_fields:
+        if name in but:
+            continue
+        a, b = getattr(old, name), getattr(new, name)
+        if isinstance(a, np.ndarray):
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        else:
+            assert a == b, name

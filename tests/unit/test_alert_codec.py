@@ -9,12 +9,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from schemas.codec import decode, encode
 from schemas.tracking import Alert
-from tests.unit.golden_layout2 import golden_messages
+from tests.unit.golden_layout2 import assert_fields_equal, golden_messages
 
 LEGACY = Path(__file__).with_name("golden_legacy") / "flsight.tracking.Alert.v1.before-cpa.msgpack.hex"
 KEY = "flsight/auv1/tracker/alert"
@@ -24,14 +23,7 @@ def test_an_alert_written_before_the_closest_approach_fields_decodes_without_the
     old = decode(bytes.fromhex(LEGACY.read_text()), Alert, KEY)
     assert old.time_to_closest_approach_s is None and old.closest_approach_m is None
     new = golden_messages()[Alert]
-    for name in Alert.model_fields:
-        if name in ("time_to_closest_approach_s", "closest_approach_m"):
-            continue
-        a, b = getattr(old, name), getattr(new, name)
-        if isinstance(a, np.ndarray):
-            np.testing.assert_array_equal(a, b)
-        else:
-            assert a == b, name
+    assert_fields_equal(old, new, but=("time_to_closest_approach_s", "closest_approach_m"))
 
 
 def test_the_closest_approach_round_trips_and_is_range_checked():

@@ -13,7 +13,6 @@ import math
 import cv2
 import numpy as np
 import pytest
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from scipy.spatial.transform import Rotation
 
 from schemas.mapping import MapGrid, ScanLine
@@ -23,32 +22,15 @@ from schemas.tracking import Detection, Detections, Track, Tracks
 from schemas.trigger import InspectionTrigger
 from services.common.geometry import R_ENU_NED, quaternion_xyzw
 from services.interop import foxglove as fx
+from tests.foxglove_proto import message_class
 
 STAMP = 1_767_225_600_123_456_789
-
-_CLASSES: dict[str, type] = {}
 
 
 def decode(msg):
     """The protobuf message of a foxglove-sdk message, built from the schema's FileDescriptorSet."""
     schema = type(msg).get_schema()
-    cls = _CLASSES.get(schema.name)
-    if cls is None:
-        fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
-        pool = descriptor_pool.DescriptorPool()
-        pending = list(fds.file)
-        while pending:  # dependencies first, whatever order the set lists them in
-            left = []
-            for f in pending:
-                try:
-                    pool.Add(f)
-                except TypeError:
-                    left.append(f)
-            assert len(left) < len(pending), "unresolvable descriptor set"
-            pending = left
-        cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
-        _CLASSES[schema.name] = cls
-    return cls.FromString(msg.encode())
+    return message_class(bytes(schema.data), schema.name).FromString(msg.encode())
 
 
 def stamp_ns(ts) -> int:

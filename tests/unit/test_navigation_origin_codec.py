@@ -17,7 +17,7 @@ import pytest
 
 from schemas.codec import decode, encode
 from schemas.nav import NavState
-from tests.unit.golden_layout2 import golden_messages
+from tests.unit.golden_layout2 import assert_fields_equal, golden_messages
 
 LEGACY = Path(__file__).with_name("golden_legacy") / "flsight.nav.NavState.v1.before-origin.msgpack.hex"
 BEFORE_PLANE = Path(__file__).with_name("golden_legacy") / "flsight.nav.NavState.v1.before-plane.msgpack.hex"
@@ -70,15 +70,7 @@ def test_a_navstate_written_before_the_plane_fields_decodes_with_its_origin_and_
     assert (m.origin_lat_deg, m.origin_lon_deg) == (43.2951, 5.3739)
     _assert_fields_after_origin_default(m)
     _assert_fields_after_origin_default(decode(bytes.fromhex(LEGACY.read_text()), NavState, KEY))
-    new = golden_messages()[NavState]
-    for name in NavState.model_fields:
-        if name in AFTER_ORIGIN:
-            continue
-        a, b = getattr(m, name), getattr(new, name)
-        if isinstance(a, np.ndarray):
-            np.testing.assert_array_equal(a, b)
-        else:
-            assert a == b, name
+    assert_fields_equal(m, golden_messages()[NavState], but=AFTER_ORIGIN)
 
 
 def test_the_plane_fields_round_trip_and_are_range_checked():

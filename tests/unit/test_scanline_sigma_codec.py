@@ -14,7 +14,7 @@ import pytest
 
 from schemas.codec import decode, encode
 from schemas.mapping import ScanLine
-from tests.unit.golden_layout2 import golden_messages
+from tests.unit.golden_layout2 import assert_fields_equal, golden_messages
 
 LEGACY = Path(__file__).with_name("golden_legacy") / "flsight.mapping.ScanLine.v1.before-sigma.msgpack.hex"
 KEY = "flsight/auv1/mapper/scanline"
@@ -23,15 +23,7 @@ KEY = "flsight/auv1/mapper/scanline"
 def test_a_scan_line_written_before_the_height_sigma_decodes_without_it():
     old = decode(bytes.fromhex(LEGACY.read_text()), ScanLine, KEY)
     assert old.heights_sigma_m is None
-    new = golden_messages()[ScanLine]
-    for name in ScanLine.model_fields:
-        if name == "heights_sigma_m":
-            continue
-        a, b = getattr(old, name), getattr(new, name)
-        if isinstance(a, np.ndarray):
-            np.testing.assert_array_equal(a, b)
-        else:
-            assert a == b, name
+    assert_fields_equal(old, golden_messages()[ScanLine], but=("heights_sigma_m",))
 
 
 def test_the_height_sigma_round_trips_and_is_checked():
