@@ -523,7 +523,19 @@ def test_the_state_of_a_ping_does_not_depend_on_when_depth_and_altitude_arrive(
     n = 8
     events = _leg_with_depth_and_altimeter(n)
     late = {"nav/depth", "nav/altitude"}
-    order = sorted(events, key=lambda e: e[0] + (int(lag_s * 1e9) if e[1] in late else 0))
+    # both sensors speak before the leg (a sensor not heard yet holds no ping up: without this, under
+    # load the first altimeter sample could reach navigation after ping 0, on another key, and that
+    # ping would have no altitude at all)
+    first = [min((e for e in events if e[1] == topic), key=lambda e: e[0]) for topic in sorted(late)]
+    _publish(bus.session, bus.keys, [(topic, m) for _, topic, m in first])
+    wait_until(
+        lambda: (h := bus.latest_health("navigation"))
+        and all(h.messages_in.get(bus.keys.topic(topic), 0) >= 1 for topic in late),
+        30,
+        "navigation hearing depth and altimeter",
+    )
+    rest = [e for e in events if not any(e is f for f in first)]
+    order = sorted(rest, key=lambda e: e[0] + (int(lag_s * 1e9) if e[1] in late else 0))
     _publish(bus.session, bus.keys, [(topic, m) for _, topic, m in order])
     wait_until(lambda: len(states) == n, 30, f"{n} nav states")
     sub.undeclare()
