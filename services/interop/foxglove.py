@@ -542,7 +542,7 @@ class FoxgloveWriter:
     foxglove`` writes through it; :meth:`write_message` takes a message already decoded. Counts go to
     ``report`` (a :class:`ConvertReport`). ``path`` None: no MCAP; the channels go to whatever sink
     :attr:`context` has (``flsight monitor --foxglove``: foxglove-sdk's WebSocket server,
-    :mod:`services.topside.foxglove_live`). Not thread-safe: one thread writes.
+    :mod:`services.interop.foxglove_live`). Not thread-safe: one thread writes.
     """
 
     def __init__(
