@@ -227,14 +227,21 @@ def _inside_footprint(obj: Any, north: np.ndarray, east: np.ndarray, margin_m: f
     return dist >= -margin_m
 
 
+def object_top_face(tops: np.ndarray, band_m: float = 0.03) -> np.ndarray:
+    """Which of an object's converged cell tops are its top face: those within ``band_m`` of their 95th
+    percentile (a bool mask; all False for no tops)."""
+    if not tops.size:
+        return np.zeros(0, dtype=bool)
+    return tops >= float(np.percentile(tops, 95)) - band_m
+
+
 def object_top_height(tops: np.ndarray, band_m: float = 0.03) -> float | None:
-    """An object's height from the converged tops of the map cells in its footprint: the median of the
-    cells within ``band_m`` of the 95th percentile (its top face), robust to a noisy cell at either end
-    (the maximum would be biased up by the grid's confirmation tolerance)."""
+    """An object's height from the converged tops of the map cells in its footprint: the median of its
+    top face (:func:`object_top_face`), robust to a noisy cell at either end (the maximum would be biased
+    up by the grid's confirmation tolerance)."""
     if not tops.size:
         return None
-    top = float(np.percentile(tops, 95))
-    return float(np.median(tops[tops >= top - band_m]))
+    return float(np.median(tops[object_top_face(tops, band_m)]))
 
 
 def map_results(
@@ -258,7 +265,7 @@ def map_results(
         est = object_top_height(tops)
         sigma = None
         if est is not None:  # the mapper's σ of the cells that make the height (its top face)
-            face = cells.top_sigma[known][tops >= float(np.percentile(tops, 95)) - 0.03]
+            face = cells.top_sigma[known][object_top_face(tops)]
             face = face[np.isfinite(face)]
             sigma = float(np.median(face)) if face.size else None
         objects.append(
