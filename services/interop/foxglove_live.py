@@ -74,9 +74,6 @@ class FoxgloveLive:
                 self.errors += 1
                 log.exception("Foxglove conversion of a message on %s failed", key)
 
-    def stats(self) -> dict[str, float]:
-        return {"sent": float(self.sent), "dropped": float(self.dropped), "errors": float(self.errors)}
-
     def close(self) -> None:
         """Stop the converter (what is queued is converted first), then the server."""
         try:
@@ -84,6 +81,10 @@ class FoxgloveLive:
         except queue.Full:
             pass
         self._thread.join(10.0)
+        log.info(
+            "Foxglove live closed: %d messages sent, %d dropped (queue full), %d failed to convert",
+            self.sent, self.dropped, self.errors,
+        )  # fmt: skip
         try:
             self.writer.close()
         finally:
