@@ -131,8 +131,12 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     if nees is not None:
         (out / "nav_nees.json").write_text(json.dumps(nees) + "\n")
     if rec.health.get("navigation") is not None:  # pings answered at hold_max_s, before navigation passed
-        held = rec.health["navigation"].stats.get("states.held_out")
+        stats = rec.health["navigation"].stats
+        held = stats.get("states.held_out")
         summary["navigation"]["held_out_states"] = None if held is None else int(held)
+        summary["navigation"]["fixes"] = {  # position fixes navigation took and refused
+            k: int(stats.get(f"source.position.{k}", 0)) for k in ("accepted", "rejected")
+        }
     summary["realism"] = world.realism.as_dict()
     summary["injected_errors"] = world.errors.as_dict()
     if "seafloor_mapper" in launcher.children and db_path.exists():
@@ -446,6 +450,7 @@ def build_summary(
         services[name] = {
             "restarts": launcher.children[name].restarts,
             "rejected_messages": h.rejected_total if h else None,
+            "rejected_by_reason": dict(h.rejected) if h else None,
             "shed_frames": sum(h.shed.values()) if h else None,
             "handler_errors": h.handler_errors if h else None,
         }
