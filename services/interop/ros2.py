@@ -90,7 +90,7 @@ import time
 from collections.abc import Callable, Iterable
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel
@@ -118,6 +118,8 @@ __all__ = [
     "Ros2MappingError",
     "typestore",
     "convert",
+    "RosMapper",
+    "RosOut",
     "ros_topic",
     "ros_frame",
     "T_ENU_NED",
@@ -919,6 +921,51 @@ _LATCHED = Qos(
 )  # fmt: skip
 
 
+class RosOut(NamedTuple):
+    """One ROS 2 message a flsight message maps to: its topic, type, message and offered QoS (None:
+    the default, reliable and volatile)."""
+
+    topic: str
+    msgtype: str
+    message: Any
+    qos: Qos | None = None
+
+
+class RosMapper:
+    """flsight messages to the ROS 2 messages they map to (module docstring), for the bag and the live
+    bridge alike: :meth:`map` gives, in order, a vehicle's /tf_static (at its first message, again at
+    its first sonar frame, which adds the sonar's tilt: /tf_static is latched with depth 1, the last one
+    must hold every static frame), the mapped message, its ``flsight_fields`` companion and, for a
+    NavState, its /tf."""
+
+    def __init__(self, ts: Any = None) -> None:
+        self.ts = typestore() if ts is None else ts
+        self._static_done: dict[str, bool] = {}  # vehicle -> its /tf_static has the sonar
+
+    def map(self, vehicle: str, topic: str, msg: Message) -> list[RosOut]:
+        """The ROS 2 messages of ``msg``, on flsight ``topic`` (a key of :data:`ROS_TOPICS`) of
+        ``vehicle``; raises :class:`Ros2MappingError` for a message the mapping cannot carry and
+        KeyError for a topic with no mapping."""
+        ts = self.ts
+        name, msgtype = ROS_TOPICS[topic]
+        rosmsg = _MAPPERS[topic](msg, ts, vehicle=vehicle)
+        ros_name = ros_topic(vehicle, name)
+        out = []
+        sonar = isinstance(msg, SonarFrame)
+        done = self._static_done.get(vehicle)
+        if done is not True and (done is None or sonar):
+            tilt = msg.tilt_rad if sonar else None
+            static = _static_tf(ts, vehicle, msg.stamp_ns, tilt, with_sonar=sonar)
+            out.append(RosOut("/tf_static", TF_MESSAGE, static, _LATCHED))
+            self._static_done[vehicle] = sonar
+        out.append(RosOut(ros_name, msgtype, rosmsg))
+        fields = fields_to_ros(msg, ts, vehicle=vehicle)
+        out.append(RosOut(ros_name + FIELDS_SUFFIX, DIAGNOSTIC_ARRAY, fields))
+        if isinstance(msg, NavState):
+            out.append(RosOut("/tf", TF_MESSAGE, nav_state_to_tf(msg, ts, odom=rosmsg)))
+        return out
+
+
 def convert(
     in_path: Path, out_path: Path, progress: Callable[[ConvertReport], None] | None = None
 ) -> ConvertReport:
@@ -945,7 +992,7 @@ def convert(
     except (WriterError, OSError) as exc:
         raise ConfigError(f"cannot write the rosbag2 bag {out_path}: {exc}") from None
     connections: dict[tuple[str, str], Any] = {}
-    static_done: dict[str, bool] = {}  # vehicle -> its /tf_static has the sonar
+    mapper = RosMapper(ts)
 
     def put(topic: str, msgtype: str, rosmsg: Any, log_time: int, qos: Qos | None = None) -> None:
         conn = connections.get((topic, msgtype))
@@ -959,42 +1006,23 @@ def convert(
     try:
         for rec in read_recording(in_path):
             topic = "/".join(rec.key.split("/")[2:])
-            mapper = _MAPPERS.get(topic)
             report.count_in(rec.key, rec.publish_time_ns)  # the span: the longest of one topic's
             if progress is not None and report.total_in % 500 == 0:
                 progress(report)
             vehicle = vehicle_of_key(rec.key)
-            if vehicle is None or mapper is None:
+            if vehicle is None or topic not in ROS_TOPICS:
                 report.skip(f"no ROS 2 mapping: {topic or rec.key}")
                 continue
             try:
-                msg = decode_any(rec.payload, rec.key)
-                rosmsg = mapper(msg, ts, vehicle=vehicle)
+                out = mapper.map(vehicle, topic, decode_any(rec.payload, rec.key))
             except DecodeError as exc:
                 report.skip(f"decode: {exc.reason}")
                 continue
             except Ros2MappingError as exc:
                 report.skip(f"mapping: {exc.msgtype} {exc.field}")
                 continue
-            name, msgtype = ROS_TOPICS[topic]
-            ros_name = ros_topic(vehicle, name)
-            # /tf_static is latched with depth 1: the last one holds every static frame of the vehicle,
-            # so it is written again at the first sonar frame, which adds the sonar's tilt
-            sonar = isinstance(msg, SonarFrame)
-            if static_done.get(vehicle) is not True and (vehicle not in static_done or sonar):
-                tilt = msg.tilt_rad if sonar else None
-                static = _static_tf(ts, vehicle, msg.stamp_ns, tilt, with_sonar=sonar)
-                put("/tf_static", TF_MESSAGE, static, rec.publish_time_ns, _LATCHED)
-                static_done[vehicle] = sonar
-            put(ros_name, msgtype, rosmsg, rec.publish_time_ns)
-            put(
-                ros_name + FIELDS_SUFFIX,
-                DIAGNOSTIC_ARRAY,
-                fields_to_ros(msg, ts, vehicle=vehicle),
-                rec.publish_time_ns,
-            )
-            if isinstance(msg, NavState):
-                put("/tf", TF_MESSAGE, nav_state_to_tf(msg, ts, odom=rosmsg), rec.publish_time_ns)
+            for m in out:
+                put(m.topic, m.msgtype, m.message, rec.publish_time_ns, m.qos)
     finally:
         writer.close()
         if progress is not None:
