@@ -102,3 +102,16 @@ services:
 #     security:
 #       credentials: {user: vehicle, password_file: /etc/flsight/certs/vehicle.password}
 # <<< topside link ------------------------------------------------------------------------------------
+  ros2_bridge:
+    enabled: false   # true: flsight's topics as ROS 2 CDR on Zenoh (services/ros2_bridge/service.py)
+    settings:
+      layout: ros2dds      # zenoh-bridge-ros2dds's keys (ros2/<topic>); rmw_zenoh: rmw_zenoh_cpp's
+      namespace: ros2      # ros2dds: the key prefix (never empty: /flsight/... would be the bus's keys)
+      domain_id: 0         # rmw_zenoh: ROS_DOMAIN_ID
+      outbound: true
+      inbound: false       # true: a ROS 2 driver's sonar, DVL and IMU onto the bus (sensor_bridge off then)
+      inbound_sonar: /sonar/image   # marine_acoustic_msgs/ProjectedSonarImage
+      inbound_dvl: /dvl             # marine_acoustic_msgs/Dvl
+      inbound_imu: /imu             # sensor_msgs/Imu (base_link's orientation in ENU, REP-103)
+      sonar_scale: vendor  # the driver's sample scale: ProjectedSonarImage does not say (linear, log_db)
+      sonar_tilt_deg: 0.0  # the sonar's mount tilt, down positive: the message has none

@@ -54,6 +54,7 @@ SETTINGS_OF = {
     "seafloor_mapper": "services.seafloor_mapper.service:MapperSettings",
     "detection_trigger": "services.detection_trigger.service:TriggerSettings",
     "topside": "services.topside.monitor:MonitorSettings",
+    "ros2_bridge": "services.ros2_bridge.service:Ros2BridgeSettings",
 }
 SERVICES = tuple(SETTINGS_OF)
 # lines of a child's output kept to say why it failed

@@ -152,7 +152,7 @@ def floats_param(params: dict[str, str], name: str, n: int, bound: float) -> lis
 class _Subscription:
     topic: str
     key: str
-    cls: type[Message]
+    cls: type[Message] | None  # None: the handler takes the payload's bytes (subscribe_bytes)
     handler: Callable[[Any, str], None]
     policy: Ring | Fifo
     queue: deque = field(default_factory=deque)
@@ -247,6 +247,17 @@ class Service:
         self, key: str, cls: type[Message], handler: Callable[[Any, str], None], policy: Ring | Fifo
     ) -> None:
         """Subscribe to any key expression (wildcards allowed) that carries ``cls``."""
+        self._subscribe(key, cls, handler, policy)
+
+    def subscribe_bytes(self, key: str, handler: Callable[[bytes, str], None], policy: Ring | Fifo) -> None:
+        """Subscribe to a key expression whose payloads are not flsight messages (a foreign encoding,
+        ROS 2's CDR): ``handler(payload_bytes, key)`` runs in the worker, in arrival order with the rest,
+        and does its own decoding (and counting, :meth:`note_error`, of what does not decode)."""
+        self._subscribe(key, None, handler, policy)
+
+    def _subscribe(
+        self, key: str, cls: type[Message] | None, handler: Callable[[Any, str], None], policy: Ring | Fifo
+    ) -> None:
         assert self.session is not None, "subscribe() from setup()"
         sub = _Subscription(key, key, cls, handler, policy)
         self._subs.append(sub)
@@ -437,6 +448,14 @@ class Service:
             return
         key, payload = item
         self.messages_in[key] += 1
+        if sub.cls is None:  # subscribe_bytes: the handler decodes
+            try:
+                sub.handler(payload, key)
+            except Exception as exc:  # a bad handler must never stop the service
+                self.handler_errors += 1
+                self.last_error = f"{type(exc).__name__}: {exc}"
+                self.log.exception("handler for %s raised", key)
+            return
         try:
             msg = decode(payload, sub.cls, key)
         except DecodeError as exc:

@@ -105,7 +105,7 @@ from schemas.codec import decode_any
 from schemas.errors import ConfigError, DecodeError, FlsightError
 from schemas.keys import vehicle_of_key
 from schemas.mapping import MapGrid, ScanLine
-from schemas.nav import DvlVelocity, NavState
+from schemas.nav import Attitude, DvlVelocity, NavState
 from schemas.sonar import SonarFrame
 from schemas.tracking import Track, Tracks
 from schemas.trigger import InspectionTrigger
@@ -139,6 +139,8 @@ __all__ = [
     "ros_to_trigger",
     "dvl_to_ros",
     "ros_to_dvl",
+    "attitude_to_imu",
+    "imu_to_attitude",
     "fields_to_ros",
     "ros_fields",
 ]
@@ -154,6 +156,7 @@ TF_MESSAGE = "tf2_msgs/msg/TFMessage"
 POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
 MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
 DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+IMU = "sensor_msgs/msg/Imu"
 
 # flsight topic -> (ROS topic under /flsight/<vehicle>/, ROS type)
 ROS_TOPICS: dict[str, tuple[str, str]] = {
@@ -902,6 +905,59 @@ def ros_to_dvl(
 # --------------------------------------------------------------------------------------------
 # The conversion
 # --------------------------------------------------------------------------------------------
+
+
+def attitude_to_imu(msg: Attitude, ts: Any, *, vehicle: str = "") -> Any:
+    """sensor_msgs/Imu of an Attitude: the orientation of base_link (FLU) in map (ENU), the body rates in
+    FLU (all zero, covariance[0] -1, where the MRU gives none: REP-145's "unknown"); no linear
+    acceleration (covariance[0] -1). The attitude's σ (roll, pitch, yaw) is the orientation covariance's
+    diagonal: the axis swaps keep each angle's magnitude (module docstring)."""
+    R = rotation_enu_flu(rotation_zyx(msg.roll_rad, msg.pitch_rad, msg.yaw_rad))
+    unknown = np.zeros(9)
+    unknown[0] = -1.0
+    orient_cov = (
+        np.zeros(9) if msg.sigma_rad is None else np.diag(np.asarray(msg.sigma_rad, float) ** 2).ravel()
+    )
+    rates = msg.rates_body_radps
+    return ts.types[IMU](
+        header=_header(ts, msg.stamp_ns, ros_frame(vehicle, "base_link"), IMU),
+        orientation=_quaternion(ts, R),
+        orientation_covariance=orient_cov,
+        angular_velocity=_vec3(
+            ts, (0.0, 0.0, 0.0) if rates is None else S_FLU_FRD @ np.asarray(rates, float)
+        ),
+        angular_velocity_covariance=unknown.copy() if rates is None else np.zeros(9),
+        linear_acceleration=_vec3(ts, (0.0, 0.0, 0.0)),
+        linear_acceleration_covariance=unknown.copy(),
+    )
+
+
+def imu_to_attitude(imu: Any, *, seq: int = 0, source: str = "") -> Attitude:
+    """Attitude of a sensor_msgs/Imu, taken as base_link's (FLU) orientation in an ENU world (REP-103;
+    an IMU driver mounted otherwise needs its static transform applied first): ``R_ned_frd = T ·
+    R_enu_flu · S``, then ZYX Euler angles; the angular velocity from FLU to FRD, where its covariance
+    does not say unknown (-1). An orientation the message says is unknown (covariance[0] -1), or a zero
+    or non-finite quaternion, is a :class:`Ros2MappingError`."""
+    if float(imu.orientation_covariance[0]) == -1.0:
+        raise Ros2MappingError(IMU, "orientation_covariance", "the IMU reports no orientation (-1)")
+    q = imu.orientation
+    if not (math.isfinite(q.x + q.y + q.z + q.w) and q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w > 0):
+        raise Ros2MappingError(IMU, "orientation", "zero or non-finite quaternion")
+    R = rotation_ned_frd(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix())
+    roll, pitch, yaw = (float(a) for a in euler_zyx(R))
+    rates = None
+    if float(imu.angular_velocity_covariance[0]) != -1.0:
+        w = imu.angular_velocity
+        rates = S_FLU_FRD @ np.array([w.x, w.y, w.z], float)
+        if not np.isfinite(rates).all():
+            raise Ros2MappingError(IMU, "angular_velocity", "non-finite body rate")
+    cov = np.asarray(imu.orientation_covariance, float).reshape(3, 3)
+    sigma = np.sqrt(np.diag(cov)) if np.all(np.diag(cov) > 0) and np.isfinite(cov).all() else None
+    return Attitude.build(
+        _stamp_ns(imu.header), seq, source, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw,
+        rates_body_radps=rates, sigma_rad=sigma,
+    )  # fmt: skip
+
 
 _MAPPERS: dict[str, Callable[..., Any]] = {
     "sonar/frame": sonar_frame_to_ros,

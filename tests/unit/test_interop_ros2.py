@@ -527,3 +527,89 @@ def test_marine_acoustic_definitions_are_the_published_ones(ts):
     dvl = [n for n, _ in ts.fielddefs["marine_acoustic_msgs/msg/Dvl"][1]]
     assert dvl[:6] == ["header", "velocity_mode", "dvl_type", "velocity", "velocity_covar", "altitude"]
     assert dvl[-3:] == ["beam_quality", "beam_velocity", "beam_velocity_covar"]
+
+
+# ---------------------------------------------------------------------------------------------
+# IMU (the ROS 2 bridge's inbound attitude)
+# ---------------------------------------------------------------------------------------------
+
+
+def _imu(ts, roll, pitch, yaw, rates_flu=None):
+    """An Imu as a ROS driver writes one: the orientation built from REP-103's construction (ENU yaw from
+    east, pitch about FLU's left axis), not through the module's axis swaps."""
+    q = Rotation.from_matrix(rot_z(math.pi / 2 - yaw) @ rot_y(-pitch) @ rot_x(roll)).as_quat()
+    Vec3, Quat = ts.types["geometry_msgs/msg/Vector3"], ts.types["geometry_msgs/msg/Quaternion"]
+    unknown = np.zeros(9)
+    unknown[0] = -1.0
+    sec, nsec = divmod(STAMP, 1_000_000_000)
+    return ts.types[ros2.IMU](
+        header=ts.types["std_msgs/msg/Header"](
+            stamp=ts.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec), frame_id="imu_link"
+        ),
+        orientation=Quat(x=q[0], y=q[1], z=q[2], w=q[3]),
+        orientation_covariance=np.diag([1e-4, 1e-4, 4e-4]).ravel(),
+        angular_velocity=Vec3(*(rates_flu if rates_flu is not None else (0.0, 0.0, 0.0))),
+        angular_velocity_covariance=np.zeros(9) if rates_flu is not None else unknown,
+        linear_acceleration=Vec3(x=0.0, y=0.0, z=9.81),
+        linear_acceleration_covariance=unknown,
+    )
+
+
+@pytest.mark.parametrize("angles", [(0.1, -0.2, 2.5), (-0.05, 0.3, -3.0), (0.0, 0.0, math.pi / 2)])
+def test_imu_from_a_driver_gives_the_ned_frd_attitude(ts, angles):
+    roll, pitch, yaw = angles
+    imu = cdr(ts, _imu(ts, roll, pitch, yaw, rates_flu=(0.01, -0.02, 0.03)), ros2.IMU)
+    att = ros2.imu_to_attitude(imu, seq=4, source="test")
+    assert att.stamp_ns == STAMP and att.header.seq == 4
+    assert (att.roll_rad, att.pitch_rad, att.yaw_rad) == pytest.approx(angles, abs=1e-12)
+    # FLU -> FRD: p unchanged, q and r change sign (left -> right, up -> down)
+    np.testing.assert_allclose(att.rates_body_radps, [0.01, 0.02, -0.03], atol=1e-15)
+    np.testing.assert_allclose(att.sigma_rad, [0.01, 0.01, 0.02], rtol=1e-12)
+
+
+def test_attitude_to_imu_and_back(ts):
+    from schemas.nav import Attitude
+
+    rates, sigma = np.array([0.1, 0.2, 0.3]), np.array([0.01, 0.02, 0.03])
+    att = Attitude.build(
+        STAMP, 9, "mru", roll_rad=0.2, pitch_rad=-0.1, yaw_rad=-2.0, rates_body_radps=rates, sigma_rad=sigma
+    )
+    back = ros2.imu_to_attitude(
+        cdr(ts, ros2.attitude_to_imu(att, ts, vehicle="auv1"), ros2.IMU), seq=9, source="mru"
+    )
+    assert_same_message(back, att, close={"roll_rad": 1e-12, "pitch_rad": 1e-12, "yaw_rad": 1e-12,
+                                          "rates_body_radps": 1e-15, "sigma_rad": 1e-15})  # fmt: skip
+
+
+def test_imu_without_orientation_or_with_a_zero_quaternion_is_refused(ts):
+    imu = _imu(ts, 0.0, 0.0, 0.0)
+    imu.orientation_covariance[0] = -1.0
+    with pytest.raises(Ros2MappingError, match="orientation_covariance"):
+        ros2.imu_to_attitude(imu)
+    imu = _imu(ts, 0.0, 0.0, 0.0)
+    imu.orientation.x = imu.orientation.y = imu.orientation.z = imu.orientation.w = 0.0
+    with pytest.raises(Ros2MappingError, match="orientation"):
+        ros2.imu_to_attitude(imu)
+    imu = _imu(ts, 0.0, 0.0, 0.0)  # rates unknown: none, not zeros
+    assert ros2.imu_to_attitude(imu).rates_body_radps is None
+
+
+# ---------------------------------------------------------------------------------------------
+# The mapper both the bag and the live bridge use
+# ---------------------------------------------------------------------------------------------
+
+
+def test_ros_mapper_sends_tf_static_first_and_again_with_the_sonar(ts):
+    m = ros2.RosMapper(ts)
+    first = m.map("auv1", "nav/state", nav_state())
+    assert [o.topic for o in first] == [
+        "/tf_static", "/flsight/auv1/nav/odometry", "/flsight/auv1/nav/odometry/flsight_fields", "/tf",
+    ]  # fmt: skip
+    assert first[0].qos is not None and first[1].qos is None
+    again = m.map("auv1", "nav/state", nav_state())
+    assert "/tf_static" not in [o.topic for o in again]
+    sonar = m.map("auv1", "sonar/frame", sonar_frame())
+    assert sonar[0].topic == "/tf_static"
+    frames = {t.child_frame_id for t in sonar[0].message.transforms}
+    assert "auv1/sonar" in frames
+    assert "/tf_static" not in [o.topic for o in m.map("auv1", "sonar/frame", sonar_frame())]
