@@ -167,6 +167,7 @@ ROS_TOPICS: dict[str, tuple[str, str]] = {
     "tracker/tracks": ("tracker/tracks", MARKER_ARRAY),
     "trigger/event": ("trigger/event", MARKER_ARRAY),
 }
+MAP_TOPIC = "mapper/map"  # the live bridge's height grid (map_grid_to_ros), under /flsight/<vehicle>/
 FIELDS_SUFFIX = "/flsight_fields"
 FIELDS_KEY = "flsight"  # the KeyValue of a fields DiagnosticStatus that holds them, as a JSON object
 

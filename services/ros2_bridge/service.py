@@ -20,8 +20,10 @@ the Zenoh keys a ROS 2 system reaches them by, in one of two layouts (``layout``
 
 **Outbound** (``outbound``): every flsight topic of :data:`~services.interop.ros2.ROS_TOPICS` of this
 vehicle (sonar, navigation with its /tf, DVL, scan lines, tracks, triggers) and each one's
-``flsight_fields`` companion, which carries what the ROS type has no place for (the inverse mappings
-give the flsight message back field for field). Sonar frames wait in a ring of ``sonar_queue`` (a frame
+``flsight_fields`` companion; and every ``map_period_s`` the mapper's height grid (its ``?grid`` query,
+at most ``map_max_cells``) as a PointCloud2 on ``/flsight/<vehicle>/mapper/map``. The companions
+carry what the ROS type has no place for (the inverse mappings give the flsight message back field for
+field). Sonar frames wait in a ring of ``sonar_queue`` (a frame
 that cannot go out before newer ones arrive is dropped, counted in ``shed``); everything else in order.
 /tf_static is offered transient-local (depth 1) in the ros2dds layout; rmw_zenoh's transient-local
 needs a publication cache, which this bridge does not keep: there a late ROS subscriber misses it.
@@ -42,6 +44,7 @@ from __future__ import annotations
 import hashlib
 import math
 import struct
+import threading
 import time
 from collections import Counter, deque
 from typing import Any, Literal
@@ -51,19 +54,26 @@ import zenoh
 from pydantic import Field, field_validator, model_validator
 
 from schemas.base import Message
+from schemas.codec import decode
+from schemas.errors import DecodeError
+from schemas.mapping import MapGrid
 
 from ..common.config import ServiceSettings
 from ..common.service import Fifo, Ring, Service, TypedPublisher
 from ..interop.ros2 import (
     DVL,
     IMU,
+    MAP_TOPIC,
+    POINT_CLOUD2,
     PROJECTED_SONAR_IMAGE,
     ROS_TOPICS,
     Ros2MappingError,
     RosMapper,
     imu_to_attitude,
+    map_grid_to_ros,
     ros_to_dvl,
     ros_to_sonar_frame,
+    ros_topic,
     typestore,
 )
 
@@ -89,6 +99,13 @@ class Ros2BridgeSettings(ServiceSettings):
     )
     outbound: bool = Field(True, description="Publish this vehicle's flsight topics as ROS 2 messages.")
     sonar_queue: int = Field(4, ge=1, le=64, description="Outbound sonar frames waiting at most (a ring).")
+    map_period_s: float = Field(
+        5.0, ge=0, le=3600, description="Outbound: ask the mapper for its grid this often and publish it as "
+        "a PointCloud2 on /flsight/<vehicle>/mapper/map (0: never).",
+    )  # fmt: skip
+    map_max_cells: int = Field(
+        65536, ge=16, le=4_000_000, description="The grid asked for holds at most this many cells (coarser)."
+    )
     inbound: bool = Field(False, description="Take a ROS 2 driver's sonar, DVL and IMU onto the bus.")
     inbound_sonar: str | None = Field(
         "/sonar/image", description="ROS 2 topic of the driver's ProjectedSonarImage (None: not taken)."
@@ -222,6 +239,12 @@ class Ros2BridgeService(Service):
         self.pubs: dict[str, TypedPublisher] = {}
         self._seq: Counter[str] = Counter()
         self.latency_s: deque[float] = deque(maxlen=2000)  # outbound: decode to the last put, per message
+        self._next_map = 0.0
+        self._grid_selector = f"{self.keys.mapper_map}?grid;max_cells={settings.map_max_cells}"
+        self._grid_lock = threading.Lock()
+        self._grid_replies: list[tuple[bool, bytes]] = []  # from Zenoh's thread, published in the worker
+        self.maps_sent = 0
+        self.map_refusals = 0  # grid queries the mapper refused
 
     def track(self, *entities: Any) -> None:
         self._zenoh_entities.extend(entities)
@@ -241,6 +264,8 @@ class Ros2BridgeService(Service):
             for topic in ROS_TOPICS:
                 policy = Ring(s.sonar_queue) if topic == "sonar/frame" else Fifo()
                 self.subscribe(topic, lambda m, k, t=topic: self._out(t, m), policy)
+            if s.map_period_s > 0:
+                self.set_tick(min(s.map_period_s, 1.0))
         if s.inbound:
             for ros_topic_name, msgtype, handler in (
                 (s.inbound_sonar, PROJECTED_SONAR_IMAGE, self._in_sonar),
@@ -267,13 +292,54 @@ class Ros2BridgeService(Service):
             self.note_error("ros2_mapping", str(exc))
             return
         for o in outs:
-            pub = self.ros_pubs.get(o.topic)
-            if pub is None:
-                pub = self.ros_pubs[o.topic] = _RosPublisher(self, o.topic, o.msgtype, o.qos is not None)
-                self.log.info("publishing %s (%s) on %s", o.topic, o.msgtype, pub.key)
-            pub.put(bytes(self.ts.serialize_cdr(o.message, o.msgtype)))
-            self.sent[o.topic] += 1
+            self._send(o.topic, o.msgtype, o.message, latched=o.qos is not None)
         self.latency_s.append(time.perf_counter() - t0)
+
+    def on_tick(self) -> None:
+        s = self.settings
+        if not (s.outbound and s.map_period_s > 0):
+            return
+        with self._grid_lock:
+            replies, self._grid_replies = self._grid_replies, []
+        for ok, payload in replies:
+            self._publish_grid(ok, payload)
+        now = time.monotonic()
+        if now >= self._next_map:
+            self._next_map = now + s.map_period_s
+            assert self.session is not None
+            # answered in Zenoh's thread: a busy mapper never holds this worker (and the sonar) up
+            self.session.get(self._grid_selector, self._on_grid_reply, timeout=min(s.map_period_s, 5.0))
+
+    def _on_grid_reply(self, reply: Any) -> None:
+        ok = reply.ok is not None
+        payload = (reply.ok if ok else reply.err).payload.to_bytes()
+        with self._grid_lock:
+            self._grid_replies.append((ok, payload))
+
+    def _publish_grid(self, ok: bool, payload: bytes) -> None:
+        s = self.settings
+        if not ok:  # the mapper refused (busy, rate limited): asked again at the next period
+            self.map_refusals += 1
+            return
+        try:
+            grid = decode(payload, MapGrid, self._grid_selector)
+            cloud = map_grid_to_ros(grid, self.ts, vehicle=s.vehicle_id)
+        except DecodeError as exc:
+            self.note_error(exc.reason, str(exc))
+            return
+        except Ros2MappingError as exc:
+            self.note_error("ros2_mapping", str(exc))
+            return
+        self._send(ros_topic(s.vehicle_id, MAP_TOPIC), POINT_CLOUD2, cloud, latched=False)
+        self.maps_sent += 1
+
+    def _send(self, topic: str, msgtype: str, message: Any, latched: bool) -> None:
+        pub = self.ros_pubs.get(topic)
+        if pub is None:
+            pub = self.ros_pubs[topic] = _RosPublisher(self, topic, msgtype, latched)
+            self.log.info("publishing %s (%s) on %s", topic, msgtype, pub.key)
+        pub.put(bytes(self.ts.serialize_cdr(message, msgtype)))
+        self.sent[topic] += 1
 
     # ------------------------------------------------------------------ inbound
 
@@ -330,6 +396,8 @@ class Ros2BridgeService(Service):
             stats[f"out.{topic}"] = float(n)
         for topic, n in self.taken.items():
             stats[f"in.{topic}"] = float(n)
+        stats["out.maps"] = float(self.maps_sent)
+        stats["out.map_queries_refused"] = float(self.map_refusals)
         if self.latency_s:
             lat = np.asarray(self.latency_s)
             stats["out.latency_p50_ms"] = float(np.percentile(lat, 50) * 1e3)

@@ -16,7 +16,17 @@ import threading
 import numpy as np
 import pytest
 
-from schemas import DvlVelocity, InspectionTrigger, NavState, SonarFrame, Tracks, decode, encode, encoding_of
+from schemas import (
+    DvlVelocity,
+    InspectionTrigger,
+    MapGrid,
+    NavState,
+    SonarFrame,
+    Tracks,
+    decode,
+    encode,
+    encoding_of,
+)
 from schemas.nav import Attitude
 from services.interop import ros2
 from services.sensor_bridge.sim.simulation import Simulation
@@ -159,7 +169,7 @@ def test_a_ros2_driver_s_sonar_is_mapped_like_the_simulated_frame(bus, start_ser
     lines, sub = _collect_scanlines(bus)
     p = sim.profile
     start_service(
-        "ros2_bridge", "inbound:true", "outbound:false", "sonar_queue:64", "sonar_scale:log_db",
+        "ros2_bridge", "inbound:true", "map_period_s:0.5", "sonar_queue:64", "sonar_scale:log_db",
         f"sonar_db_range:{msgs[0][0].db_range}", f"sonar_tilt_deg:{math.degrees(p.tilt_rad)!r}",
         "sonar_device:",
     )  # fmt: skip
@@ -187,6 +197,24 @@ def test_a_ros2_driver_s_sonar_is_mapped_like_the_simulated_frame(bus, start_ser
     assert n_points > 0 and max(float(m.heights_m.max(initial=0.0)) for m in lines.values()) > 0.25
     print(f"{len(lines)} driver frames mapped like the simulated ones: {n_points} points")
     sub.undeclare()
+
+    # and the map goes out to ROS 2 too: the mapper's grid as a PointCloud2, a point per cell with data
+    maps = _Catch(bus, "ros2/flsight/auv1/mapper/map")
+    [grid] = [
+        decode(r.ok.payload.to_bytes(), MapGrid)
+        for r in bus.session.get(f"{bus.keys.mapper_map}?grid", timeout=10.0)
+        if r.ok is not None
+    ]
+    cells = int(np.isfinite(grid.heights_m).sum())
+
+    def whole_map():
+        with maps._lock:
+            clouds = [TS.deserialize_cdr(raw, ros2.POINT_CLOUD2) for raw, _ in maps.got.get(maps_key, [])]
+        return any(c.width == cells for c in clouds)
+
+    maps_key = "ros2/flsight/auv1/mapper/map"
+    wait_until(whole_map, 30, f"a PointCloud2 of the {cells} cells with data")
+    maps.sub.undeclare()
 
 
 def test_a_ros2_driver_s_dvl_and_imu_reach_the_bus_and_garbage_is_counted(bus, start_service):
