@@ -449,26 +449,24 @@ class Service:
         key, payload = item
         self.messages_in[key] += 1
         if sub.cls is None:  # subscribe_bytes: the handler decodes
-            try:
-                sub.handler(payload, key)
-            except Exception as exc:  # a bad handler must never stop the service
-                self.handler_errors += 1
-                self.last_error = f"{type(exc).__name__}: {exc}"
-                self.log.exception("handler for %s raised", key)
+            self._handle(sub, payload, key)
             return
         try:
             msg = decode(payload, sub.cls, key)
         except DecodeError as exc:
             self.note_error(exc.reason, str(exc))
             return
+        self._handle(sub, msg, key)
+        self.last_input_stamp_ns[key] = msg.header.stamp_ns
+        self.last_input_seq[key] = msg.header.seq
+
+    def _handle(self, sub: _Subscription, msg: Any, key: str) -> None:
         try:
             sub.handler(msg, key)
         except Exception as exc:  # a bad handler must never stop the service
             self.handler_errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
             self.log.exception("handler for %s raised", key)
-        self.last_input_stamp_ns[key] = msg.header.stamp_ns
-        self.last_input_seq[key] = msg.header.seq
 
     def request_stop(self, *_: Any) -> None:
         self.stop_event.set()
