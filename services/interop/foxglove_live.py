@@ -27,6 +27,8 @@ from typing import Any
 
 import foxglove
 
+from schemas.errors import ConfigError
+
 from .foxglove import FoxgloveWriter
 
 __all__ = ["FoxgloveLive", "LOOPBACK"]
@@ -41,9 +43,14 @@ class FoxgloveLive:
 
     def __init__(self, port: int, *, queue_max: int = 256, name: str = "flsight topside") -> None:
         self.writer = FoxgloveWriter(None)
-        self.server = foxglove.start_server(
-            name=name, host=LOOPBACK, port=int(port), capabilities=[], context=self.writer.context
-        )
+        try:
+            self.server = foxglove.start_server(
+                name=name, host=LOOPBACK, port=int(port), capabilities=[], context=self.writer.context
+            )
+        except RuntimeError as exc:  # foxglove-sdk's for a port it cannot bind ("Address already in use")
+            raise ConfigError(
+                f"--foxglove {port}: cannot serve Foxglove on {LOOPBACK}:{port}: {exc}"
+            ) from None
         self.port = int(self.server.port)
         self.sent = 0  # messages converted
         self.dropped = 0  # messages dropped with the queue full
