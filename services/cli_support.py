@@ -326,8 +326,11 @@ def flsight_version() -> str:
         pass
     pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
     try:
-        import tomllib
+        try:
+            import tomllib
+        except ModuleNotFoundError:  # Python 3.10
+            import tomli as tomllib
 
         return f"{tomllib.loads(pyproject.read_text())['project']['version']} (checkout, not installed)"
-    except (OSError, KeyError, ValueError):
+    except (OSError, KeyError, ValueError, ImportError):  # ImportError: 3.10 with no tomli on the path
         return "unknown (not installed)"

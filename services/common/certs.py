@@ -137,7 +137,7 @@ def vehicle_common_name(vehicle_id: str) -> str:
 
 
 def _now() -> dt.datetime:
-    return dt.datetime.now(dt.UTC)
+    return dt.datetime.now(dt.timezone.utc)
 
 
 def _write_private(path: Path, data: bytes, force: bool) -> None:

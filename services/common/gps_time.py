@@ -43,7 +43,7 @@ class GpsTimeError(FlsightError, ValueError):
 
 
 def _posix_s(year: int, month: int, day: int) -> int:
-    return int(dt.datetime(year, month, day, tzinfo=dt.UTC).timestamp())
+    return int(dt.datetime(year, month, day, tzinfo=dt.timezone.utc).timestamp())
 
 
 # (UTC instant from which the offset holds, GPS - UTC in seconds from then on)

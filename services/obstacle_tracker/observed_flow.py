@@ -115,8 +115,11 @@ class CorrelationConfig(BaseModel):
     )
 
 
-class MatchStatus(enum.StrEnum):
-    """Why a match was accepted or rejected (``ObservedFlow.status``)."""
+class MatchStatus(str, enum.Enum):
+    """Why a match was accepted or rejected (``ObservedFlow.status``); a str whose ``str()`` is its value."""
+
+    def __str__(self) -> str:  # as enum.StrEnum's (Python 3.11), here on 3.10 too
+        return str(self.value)
 
     OK = "ok"
     OUTSIDE_IMAGE = "outside_image"  # the patch around the detection does not fit in the previous image

@@ -305,7 +305,7 @@ def export_las(
         header.global_encoding.wkt = True
     header.system_identifier = LAS_SYSTEM_GEOREFERENCED if crs is not None else LAS_SYSTEM_LOCAL
     header.generating_software = "flsight export.py (laspy)"
-    header.creation_date = created or dt.datetime.now(dt.UTC).date()
+    header.creation_date = created or dt.datetime.now(dt.timezone.utc).date()
     las = laspy.LasData(header)
     las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     las.depth = depth

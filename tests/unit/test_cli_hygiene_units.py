@@ -8,9 +8,13 @@ import io
 import os
 import signal
 import threading
-import tomllib
 from importlib.metadata import version
 from pathlib import Path
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
 
 import pytest
 
@@ -233,7 +237,10 @@ def test_version_in_a_checkout_that_was_never_installed(tmp_path):
         capture_output=True, text=True, check=True, cwd=tmp_path,
     )  # fmt: skip
     declared = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["version"]
-    assert out.stdout.strip() == f"{declared} (checkout, not installed)"
+    if sys.version_info < (3, 11):  # no tomllib, and -S hides tomli: the version cannot be read
+        assert out.stdout.strip() == "unknown (not installed)"
+    else:
+        assert out.stdout.strip() == f"{declared} (checkout, not installed)"
 
 
 def test_replay_progress_of_a_recording_counts_its_messages(tmp_path):

@@ -46,7 +46,7 @@ WEEK_S = 604_800
 
 
 def utc_ns(*args) -> int:
-    return int(dt.datetime(*args, tzinfo=dt.UTC).timestamp()) * 1_000_000_000
+    return int(dt.datetime(*args, tzinfo=dt.timezone.utc).timestamp()) * 1_000_000_000
 
 
 def geodetic_by_geodesic(origin: GeoOrigin, north, east):

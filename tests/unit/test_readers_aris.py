@@ -67,7 +67,7 @@ def test_sample_aris_matches_the_verified_parameters(sample_aris):
     assert f0.device == "ARIS 1200" and f0.serial == "1098"
     assert f0.extra["telephoto"] is True and f0.extra["ping_mode"] == 1
     assert f0.vertical_width_rad is None  # telephoto: not known
-    t0 = dt.datetime(2013, 6, 14, 8, 21, 19, 122500, tzinfo=dt.UTC).timestamp()
+    t0 = dt.datetime(2013, 6, 14, 8, 21, 19, 122500, tzinfo=dt.timezone.utc).timestamp()
     assert f0.stamp_ns / 1e9 == pytest.approx(t0, abs=1e-4)
     spacing = np.diff([f.stamp_ns for f in frames]) / 1e9
     assert np.allclose(spacing, 0.1528, atol=0.002)

@@ -45,7 +45,7 @@ def _ensemble_bounds(data: bytes) -> list[tuple[int, int]]:
 
 
 def _utc(stamp_ns: int) -> dt.datetime:
-    return dt.datetime.fromtimestamp(stamp_ns / 1e9, tz=dt.UTC)
+    return dt.datetime.fromtimestamp(stamp_ns / 1e9, tz=dt.timezone.utc)
 
 
 def test_ensembles_match_the_verified_parameters(ensembles):
@@ -53,8 +53,8 @@ def test_ensembles_match_the_verified_parameters(ensembles):
     assert [e.seq for e in ensembles] == list(range(1, 176))
     assert sum(bool(e.extra["bt_valid"].all()) for e in ensembles) == 108
     first, last = ensembles[0], ensembles[-1]
-    assert _utc(first.stamp_ns) == dt.datetime(2016, 6, 23, 5, 19, 39, 860000, tzinfo=dt.UTC)
-    assert _utc(last.stamp_ns) == dt.datetime(2016, 6, 23, 5, 30, 11, 60000, tzinfo=dt.UTC)
+    assert _utc(first.stamp_ns) == dt.datetime(2016, 6, 23, 5, 19, 39, 860000, tzinfo=dt.timezone.utc)
+    assert _utc(last.stamp_ns) == dt.datetime(2016, 6, 23, 5, 30, 11, 60000, tzinfo=dt.timezone.utc)
     assert np.mean(np.diff([e.stamp_ns for e in ensembles])) / 1e9 == pytest.approx(3.6, abs=0.1)
     assert first.sound_speed_mps == 1506.0 and first.temperature_c == pytest.approx(17.29)
     heading = np.rad2deg([e.heading for e in ensembles])

@@ -126,7 +126,7 @@ def file_header_bytes(
     struct.pack_into("<I", block, 24, int(samples_per_channel))
     struct.pack_into("<I", block, 44, int(serial))
     if date is not None:
-        text = date.astimezone(dt.UTC).strftime("%Y-%m-%d %H:%M:%S").encode("ascii")
+        text = date.astimezone(dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S").encode("ascii")
         block[48 : 48 + len(text)] = text
     ident = header_id.encode("ascii", "replace")[:255]
     block[80 : 80 + len(ident)] = ident
@@ -191,7 +191,7 @@ class ArisWriter:
         self._stream.write(header)
         self._stream.write(np.ascontiguousarray(data, dtype=np.uint8).tobytes())
         if self._first_time is None:
-            self._first_time = dt.datetime.fromtimestamp(int(fields["FrameTime"]) * 1e-6, dt.UTC)
+            self._first_time = dt.datetime.fromtimestamp(int(fields["FrameTime"]) * 1e-6, dt.timezone.utc)
         self._shape = image.shape
         self.frames += 1
 

@@ -9,7 +9,7 @@ and the value.
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -27,7 +27,7 @@ from .profiles import OVERRIDABLE_FIELDS, ProfileSpec, load_profile_spec
 from .realism import RealismSpec
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
-DEFAULT_EPOCH = datetime(2026, 1, 1, tzinfo=UTC)
+DEFAULT_EPOCH = datetime(2026, 1, 1, tzinfo=timezone.utc)
 
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
@@ -475,7 +475,7 @@ class Scenario(_Model):
     @field_validator("start_utc")
     @classmethod
     def _utc(cls, v: datetime) -> datetime:
-        return v.replace(tzinfo=UTC) if v.tzinfo is None else v.astimezone(UTC)
+        return v.replace(tzinfo=timezone.utc) if v.tzinfo is None else v.astimezone(timezone.utc)
 
     @field_validator("objects")
     @classmethod
