@@ -11,9 +11,11 @@ and as CDR on ``ros2/flsight/auv1/sonar/image`` (what a ROS 2 side gets). The *a
 is the second arrival minus the first, both read on this process's clock, matched by the header stamp
 (read from the CDR's first bytes). Reported per case: frames published, frames that came out as CDR
 (a frame the bridge cannot keep up with is shed by its ring, counted here as lost), p50/p99/max of the
-added latency, and the bridge's own per-message time from its health (decode, mapping and CDR of a
-frame and its companions: ``out.latency_p99_ms``). Verdict: PASS when no frame is lost and p99 <= 5 ms.
-Exit status 0 unless the run itself failed (a timing FAIL is a result, printed).
+added latency, the bridge's own per-message time from its health (decode, mapping and CDR of a
+frame and its companions: ``out.latency_p99_ms``), and beside them the p99 of the plain path (put
+to arrival on the flsight key), which says how much of a p99 is the machine's own jitter. Verdict:
+PASS when no frame is lost and p99 <= 5 ms. Exit status 0 unless the run itself failed (a timing FAIL
+is a result, printed).
 """
 
 from __future__ import annotations
@@ -117,8 +119,8 @@ def main(argv: list[str] | None = None) -> int:
         entities.append(pub)
         enc = zenoh.Encoding(encoding_of(SonarFrame))
         print(f"ROS 2 bridge, added latency of sonar frames (floor p99 <= {FLOOR_P99_MS:g} ms, none lost)")
-        head = ("case", "sent", "out", "p50 ms", "p99 ms", "max ms", "bridge p99")
-        print("{:<18} {:>5} {:>5} {:>7} {:>7} {:>7} {:>10}  verdict".format(*head))
+        head = ("case", "sent", "out", "p50 ms", "p99 ms", "max ms", "bridge p99", "bus p99")
+        print("{:<18} {:>5} {:>5} {:>7} {:>7} {:>7} {:>10} {:>11}  verdict".format(*head))
         seq = 0
         for name, beams, rows, rate in CASES:
             f = frame(rows, beams)
@@ -132,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
                 via.clear()
             n = int(args.seconds * rate)
             stamps = []
+            sent_at: dict[int, int] = {}
             t0 = time.perf_counter()
             for k in range(n):
                 due = t0 + k / rate
@@ -141,7 +144,9 @@ def main(argv: list[str] | None = None) -> int:
                 seq += 1
                 stamp = time.time_ns()
                 stamps.append(stamp)
-                pub.put(encode(f, stamp_ns=stamp, seq=seq), encoding=enc)
+                payload = encode(f, stamp_ns=stamp, seq=seq)
+                sent_at[stamp] = time.perf_counter_ns()
+                pub.put(payload, encoding=enc)
             deadline = time.monotonic() + 10
             while time.monotonic() < deadline:
                 with lock:
@@ -151,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             time.sleep(1.0)  # the health that counts the case
             with lock:
                 added = [(via[s] - direct[s]) * 1e-6 for s in stamps if s in via and s in direct]
+                plain = [(direct[s] - sent_at[s]) * 1e-6 for s in stamps if s in direct]
             out = sum(1 for s in stamps if s in via)
             bridge = health[-1].stats.get("out.latency_p99_ms", float("nan")) if health else float("nan")
             if added:
@@ -158,13 +164,13 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 p50 = p99 = mx = float("nan")
             ok = out == n and p99 <= FLOOR_P99_MS
+            bus99 = np.percentile(plain, 99) if plain else float("nan")
             print(
-                f"{name:<18} {n:>5} {out:>5} {p50:>7.2f} {p99:>7.2f} {mx:>7.2f} {bridge:>8.2f} ms  "
-                f"{'PASS' if ok else 'FAIL'}"
+                f"{name:<18} {n:>5} {out:>5} {p50:>7.2f} {p99:>7.2f} {mx:>7.2f} {bridge:>8.2f} ms "
+                f"{bus99:>8.2f} ms  {'PASS' if ok else 'FAIL'}"
             )
-        print(
-            "(bridge p99: its decode, mapping and CDR per message, its last 2000 messages, from its health)"
-        )
+        print("(bridge p99: its decode, mapping and CDR per message, its last 2000, from its health;")
+        print(" bus p99: the plain path, put to arrival on the flsight key: the machine's jitter, beside it)")
         return 0
     finally:
         for e in entities:

@@ -216,7 +216,7 @@ class _RosPublisher:
         self.token = session.liveliness().declare_token(token)
         service.track(self.pub, self.token)
 
-    def put(self, cdr: bytes) -> None:
+    def put(self, cdr: bytes | bytearray) -> None:
         self.seq += 1
         if self.rmw:
             attachment = struct.pack("<qqB", self.seq, time.time_ns(), GID_LEN) + self.gid
@@ -338,7 +338,9 @@ class Ros2BridgeService(Service):
         if pub is None:
             pub = self.ros_pubs[topic] = _RosPublisher(self, topic, msgtype, latched)
             self.log.info("publishing %s (%s) on %s", topic, msgtype, pub.key)
-        pub.put(bytes(self.ts.serialize_cdr(message, msgtype)))
+        cdr = self.ts.serialize_cdr(message, msgtype)  # a memoryview of rosbags' own bytearray
+        whole = isinstance(cdr.obj, bytearray) and len(cdr.obj) == cdr.nbytes
+        pub.put(cdr.obj if whole else bytes(cdr))  # Zenoh takes the bytearray: one copy of a frame fewer
         self.sent[topic] += 1
 
     # ------------------------------------------------------------------ inbound
