@@ -199,7 +199,8 @@ class _RosPublisher:
         self.gid = service.gid(topic)
         zid = str(session.zid())
         if self.rmw:
-            eid = len(service.ros_pubs) + 1
+            service._entity += 1
+            eid = service._entity
             token = (
                 f"@ros2_lv/{s.domain_id}/{zid}/0/{eid}/MP/%/%/{NODE_NAME}/{topic.replace('/', '%')}/"
                 f"{dds_type(msgtype)}/{service.ts.hash_rihs01(msgtype)}/{_rmw_qos(latched)}"
@@ -208,10 +209,13 @@ class _RosPublisher:
             ke, typ = self.key.replace("/", "§"), msgtype.replace("/", "§")
             token = f"@ros2_lv/{zid}/MP/{ke}/{typ}/{_ros2dds_qos(latched)}"
         self.token_key = token
+        # sonar frames are dropped where the link is congested (a live sensor does not wait, and a slow
+        # ROS consumer must not hold navigation's messages up behind them); everything else blocks
+        sonar = msgtype == PROJECTED_SONAR_IMAGE
         self.pub = session.declare_publisher(
             self.key,
             reliability=zenoh.Reliability.RELIABLE,
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=zenoh.CongestionControl.DROP if sonar else zenoh.CongestionControl.BLOCK,
         )
         self.token = session.liveliness().declare_token(token)
         service.track(self.pub, self.token)
@@ -240,6 +244,7 @@ class Ros2BridgeService(Service):
         self._seq: Counter[str] = Counter()
         self.latency_s: deque[float] = deque(maxlen=2000)  # outbound: decode to the last put, per message
         self._next_map = 0.0
+        self._entity = 0  # rmw_zenoh: the entity ids of this node's publishers and subscriptions
         self._grid_selector = f"{self.keys.mapper_map}?grid;max_cells={settings.map_max_cells}"
         self._grid_lock = threading.Lock()
         self._grid_replies: list[tuple[bool, bytes]] = []  # from Zenoh's thread, published in the worker
@@ -279,6 +284,14 @@ class Ros2BridgeService(Service):
                     key = key.rsplit("/", 1)[0] + "/*"  # still reaches us (and is decoded by ours)
                 policy = Ring(s.sonar_queue) if msgtype == PROJECTED_SONAR_IMAGE else Fifo()
                 self.subscribe_bytes(key, lambda b, k, t=msgtype, h=handler: self._in(t, b, h), policy)
+                if s.layout == "rmw_zenoh":  # the subscription in rmw_zenoh's graph (ros2 topic info)
+                    self._entity += 1
+                    name, typ = ros_topic_name.replace("/", "%"), dds_type(msgtype)
+                    token = (
+                        f"@ros2_lv/{s.domain_id}/{self.session.zid()}/0/{self._entity}/MS/%/%/{NODE_NAME}/"
+                        f"{name}/{typ}/{self.ts.hash_rihs01(msgtype)}/{_rmw_qos(False)}"
+                    )
+                    self.track(self.session.liveliness().declare_token(token))
             for topic in ("sonar/frame", "nav/dvl", "nav/attitude"):
                 self.pubs[topic] = self.publisher(topic)
 

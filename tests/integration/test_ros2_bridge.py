@@ -254,3 +254,23 @@ def test_an_empty_namespace_is_refused_where_it_would_write_on_the_bus_s_keys():
     with pytest.raises(ValueError, match="own keys"):
         Ros2BridgeSettings(namespace="")
     Ros2BridgeSettings(namespace="", layout="rmw_zenoh")  # its keys start with the domain id
+
+
+def test_rmw_zenoh_inbound_takes_any_type_hash_and_shows_its_subscriptions(bus, start_service):
+    got: list[Attitude] = []
+    sub = bus.session.declare_subscriber(
+        bus.keys.topic("nav/attitude"), lambda s: got.append(decode(s.payload.to_bytes(), Attitude))
+    )
+    start_service("ros2_bridge", "layout:rmw_zenoh", "inbound:true", "outbound:false")
+    tokens = {str(r.ok.key_expr) for r in bus.session.liveliness().get("@ros2_lv/**", timeout=5.0) if r.ok}
+    imu_sub = [t for t in tokens if "/MS/%/%/flsight_bridge/%imu/sensor_msgs::msg::dds_::Imu_/RIHS01_" in t]
+    assert imu_sub and imu_sub[0].startswith("@ros2_lv/0/"), tokens
+    att = Attitude.build(1_767_225_600 * 10**9, 1, "mru", roll_rad=-0.02, pitch_rad=0.04, yaw_rad=-1.0)
+    cdr = bytes(TS.serialize_cdr(ros2.attitude_to_imu(att, TS, vehicle="auv1"), ros2.IMU))
+    # a driver built against another Imu definition hashes it otherwise: still taken, decoded by ours
+    bus.put(f"0/imu/{_dds(ros2.IMU)}/RIHS01_{'0' * 64}", cdr)
+    wait_until(lambda: got, 30, "the rmw_zenoh driver's attitude on the bus")
+    assert (got[0].roll_rad, got[0].pitch_rad, got[0].yaw_rad) == pytest.approx(
+        (-0.02, 0.04, -1.0), abs=1e-12
+    )
+    sub.undeclare()
