@@ -163,6 +163,8 @@ def test_a_ros2_driver_s_sonar_is_mapped_like_the_simulated_frame(bus, start_ser
     direct = dict(lines)
     mapper.stop()
     sub.undeclare()
+    # the next mapper's token must be its own: a start seeing this one's would put frames before it listens
+    wait_until(lambda: not bus.is_alive("seafloor_mapper"), 10, "the first mapper's token to vanish")
 
     # the same frames as a ROS 2 driver's CDR on Zenoh, through the bridge (which numbers them 1, 2...;
     # its ring holds all 30: a live bridge sheds the oldest of a burst, this one must lose none)
