@@ -122,6 +122,11 @@ class Ros2BridgeSettings(ServiceSettings):
         0.0, ge=-90, le=90, description="The sonar's mount tilt, down positive (deg): the message has none."
     )
     sonar_device: str = Field("ros2", description="Device name given to the driver's frames.")
+    seq_base: Literal["clock"] | int = Field(
+        "clock",
+        description="Inbound: the seq before the first message of each topic: 'clock' (µs since the epoch "
+        "at start, so a restarted bridge never repeats a ping number the stores hold) or an int >= 0.",
+    )
     sonar_tx_beamwidth_deg: float | None = Field(
         None, gt=0, description="Vertical beam width (deg) where the message gives none."
     )
@@ -134,6 +139,13 @@ class Ros2BridgeSettings(ServiceSettings):
     def _topic(cls, v: str | None) -> str | None:
         if v is not None and (not v.startswith("/") or "//" in v or v.endswith("/") or "*" in v):
             raise ValueError(f"a ROS 2 topic is an absolute name like /sonar/image, not {v!r}")
+        return v
+
+    @field_validator("seq_base")
+    @classmethod
+    def _base(cls, v: str | int) -> str | int:
+        if v != "clock" and v < 0:
+            raise ValueError(f"must be 'clock' or an int >= 0, got {v}")
         return v
 
     @field_validator("namespace")
@@ -187,6 +199,19 @@ def _radians(deg: float | None) -> float | None:
     return None if deg is None else math.radians(deg)
 
 
+def _rmw_entity_token(
+    service: Ros2BridgeService, kind: str, topic: str, msgtype: str, latched: bool = False
+) -> str:
+    """rmw_zenoh's graph token of this node's next publisher (``MP``) or subscription (``MS``)."""
+    s, session = service.settings, service.session
+    assert session is not None
+    service._entity += 1
+    return (
+        f"@ros2_lv/{s.domain_id}/{session.zid()}/0/{service._entity}/{kind}/%/%/{NODE_NAME}/"
+        f"{topic.replace('/', '%')}/{dds_type(msgtype)}/{service.ts.hash_rihs01(msgtype)}/{_rmw_qos(latched)}"
+    )
+
+
 class _RosPublisher:
     """One ROS 2 topic on its Zenoh key, with its discovery token."""
 
@@ -197,18 +222,11 @@ class _RosPublisher:
         self.rmw = s.layout == "rmw_zenoh"
         self.seq = 0
         self.gid = service.gid(topic)
-        zid = str(session.zid())
         if self.rmw:
-            service._entity += 1
-            eid = service._entity
-            token = (
-                f"@ros2_lv/{s.domain_id}/{zid}/0/{eid}/MP/%/%/{NODE_NAME}/{topic.replace('/', '%')}/"
-                f"{dds_type(msgtype)}/{service.ts.hash_rihs01(msgtype)}/{_rmw_qos(latched)}"
-            )
+            token = _rmw_entity_token(service, "MP", topic, msgtype, latched)
         else:
             ke, typ = self.key.replace("/", "§"), msgtype.replace("/", "§")
-            token = f"@ros2_lv/{zid}/MP/{ke}/{typ}/{_ros2dds_qos(latched)}"
-        self.token_key = token
+            token = f"@ros2_lv/{session.zid()}/MP/{ke}/{typ}/{_ros2dds_qos(latched)}"
         # sonar frames are dropped where the link is congested (a live sensor does not wait, and a slow
         # ROS consumer must not hold navigation's messages up behind them); everything else blocks
         sonar = msgtype == PROJECTED_SONAR_IMAGE
@@ -250,6 +268,8 @@ class Ros2BridgeService(Service):
         self._grid_replies: list[tuple[bool, bytes]] = []  # from Zenoh's thread, published in the worker
         self.maps_sent = 0
         self.map_refusals = 0  # grid queries the mapper refused
+        if settings.seq_base != "clock":
+            self.seq_base = settings.seq_base
 
     def track(self, *entities: Any) -> None:
         self._zenoh_entities.extend(entities)
@@ -285,12 +305,7 @@ class Ros2BridgeService(Service):
                 policy = Ring(s.sonar_queue) if msgtype == PROJECTED_SONAR_IMAGE else Fifo()
                 self.subscribe_bytes(key, lambda b, k, t=msgtype, h=handler: self._in(t, b, h), policy)
                 if s.layout == "rmw_zenoh":  # the subscription in rmw_zenoh's graph (ros2 topic info)
-                    self._entity += 1
-                    name, typ = ros_topic_name.replace("/", "%"), dds_type(msgtype)
-                    token = (
-                        f"@ros2_lv/{s.domain_id}/{self.session.zid()}/0/{self._entity}/MS/%/%/{NODE_NAME}/"
-                        f"{name}/{typ}/{self.ts.hash_rihs01(msgtype)}/{_rmw_qos(False)}"
-                    )
+                    token = _rmw_entity_token(self, "MS", ros_topic_name, msgtype)
                     self.track(self.session.liveliness().declare_token(token))
             for topic in ("sonar/frame", "nav/dvl", "nav/attitude"):
                 self.pubs[topic] = self.publisher(topic)
@@ -377,7 +392,7 @@ class Ros2BridgeService(Service):
 
     def _next_seq(self, topic: str) -> int:
         self._seq[topic] += 1
-        return self._seq[topic]
+        return self.seq_base + self._seq[topic]  # a restart starts from a new base (seq_base)
 
     def _in_sonar(self, img: Any) -> None:
         s = self.settings

@@ -171,7 +171,8 @@ def test_a_ros2_driver_s_sonar_is_mapped_like_the_simulated_frame(bus, start_ser
     lines, sub = _collect_scanlines(bus)
     p = sim.profile
     start_service(
-        "ros2_bridge", "inbound:true", "map_period_s:0.5", "sonar_queue:64", "sonar_scale:log_db",
+        "ros2_bridge", "inbound:true", "seq_base:0", "map_period_s:0.5", "sonar_queue:64",
+        "sonar_scale:log_db",
         f"sonar_db_range:{msgs[0][0].db_range}", f"sonar_tilt_deg:{math.degrees(p.tilt_rad)!r}",
         "sonar_device:",
     )  # fmt: skip
@@ -236,6 +237,8 @@ def test_a_ros2_driver_s_dvl_and_imu_reach_the_bus_and_garbage_is_counted(bus, s
     wait_until(lambda: got["nav/dvl"] and got["nav/attitude"], 30, "the DVL and the attitude on the bus")
     d, a = got["nav/dvl"][0], got["nav/attitude"][0]
     assert d.stamp_ns == dvl.stamp_ns and d.header.source == "ros2_bridge"
+    # numbered from the clock at start: a restarted bridge never repeats a seq the stores hold
+    assert d.header.seq > 1_700_000_000 * 10**6 and a.header.seq > 1_700_000_000 * 10**6
     np.testing.assert_allclose(d.velocity_mps, dvl.velocity_mps, atol=1e-12)
     assert d.bottom_lock == dvl.bottom_lock
     assert (a.roll_rad, a.pitch_rad, a.yaw_rad) == pytest.approx((0.05, -0.1, 2.0), abs=1e-12)
