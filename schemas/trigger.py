@@ -61,6 +61,7 @@ class MissionCommand(Message):
     """What the vehicle controller must do next in the scenario."""
 
     SCHEMA = "flsight.trigger.MissionCommand"
+    VERSION = 2  # 2: extent_m and object_height_m, the area an inspection covers
     FRAME_ID = "world"
 
     command: Literal["goto", "inspect", "resume_survey", "hold"] = Field(description="Command kind.")
@@ -69,6 +70,13 @@ class MissionCommand(Message):
     altitude_m: float | None = Field(None, ge=0, description="Altitude to hold (m).")
     timeout_s: float | None = Field(None, gt=0, description="Give up after this long (s).")
     survey_line: int | None = Field(None, ge=0, description="Survey leg to resume.")
+    extent_m: NdArray("f8", shape=(2,)) | None = Field(
+        None, description="Extent along north and east (m) of the area to inspect, centred on the waypoint."
+    )
+    object_height_m: float | None = Field(
+        None, ge=0, description="Top of the object to inspect above the seafloor (m): the camera's footprint "
+        "on it is that much smaller."
+    )
 
 
 class OperatorCommand(Message):

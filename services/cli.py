@@ -72,6 +72,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         record=args.record,
         replay=args.replay,
         realism=args.realism,
+        closed_loop=args.closed_loop,
+        frames=args.frames,
     )
     summary = run_demo(opts)
     return 0 if summary.get("completed") else 1
@@ -411,6 +413,16 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["ideal", "realistic", "harsh"],
         default=None,
         help="The simulated world's realism (default: the scenario's own; realistic if it names none).",
+    )
+    s.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="The simulated vehicle flies the trigger's commands: approach, inspect with its camera, return "
+        "(issue 19); the report gains a timeline per trigger and the camera's coverage of each object.",
+    )
+    s.add_argument(
+        "--frames", type=int, default=None, help="Pings to simulate (default: the scenario's; closed loop: "
+        "150 s more per object)."
     )
     s.set_defaults(func=_cmd_demo)
 

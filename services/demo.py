@@ -56,6 +56,8 @@ class DemoOptions:
     record: str | Path | None = None
     replay: str | Path | None = None
     realism: str | None = None  # ideal | realistic | harsh; None: the scenario's own (default realistic)
+    closed_loop: bool = False  # the simulated vehicle flies the trigger's commands (issue 19)
+    frames: int | None = None  # pings to simulate; None: the scenario's (closed loop: CLOSED_LOOP_FRAMES)
 
 
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
@@ -77,6 +79,19 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         raise ConfigError(f"realism {realism!r}: one of {', '.join(REALISM_PRESETS)}")
     scenario = load_scenario(scenario_arg)
     seed = scenario.seed if seed is None else seed
+    frames = opts.frames
+    if opts.closed_loop and frames is None:
+        frames = closed_loop_frames(scenario)
+    if frames is not None:
+        if opts.replay:
+            raise ConfigError("--frames: a replay plays the recording's own frames")
+        scenario = scenario.model_copy(update={"frames": int(frames)})
+    flown = out_flown = None
+    if opts.closed_loop:
+        if opts.replay:
+            raise ConfigError("--closed-loop: a replay's vehicle flew what it flew; simulate instead")
+        out_flown = Path(opts.out) / "flown.jsonl"
+        flown = out_flown
     from .sensor_bridge.sim.simulation import Simulation
 
     # the world the bridge simulates: its knobs and this seed's errors, for the report (never the bus)
@@ -93,6 +108,12 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         source = ["source:sim", f"scenario:{scenario_arg}", f"seed:{seed}"]
         if realism is not None:
             source.append(f"realism:{realism}")
+        if frames is not None:
+            source.append(f"frames:{int(frames)}")
+        if out_flown is not None:
+            if out_flown.exists():
+                out_flown.unlink()
+            source += ["fly_commands:true", f"flown_log:{out_flown.resolve()}", *CLOSED_LOOP_BRIDGE]
     db_path = out / "map.sqlite"
     # a demo maps from scratch into fresh databases in its folder: same seed, same report
     for name, args in prepare_outputs(children, out).items():
@@ -104,6 +125,10 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     for name in ("seafloor_mapper", "obstacle_tracker"):
         if name in extra:
             extra[name] += ["--cfg", f"sonar_lever_arm_m:{lever}"]
+    if opts.closed_loop and "detection_trigger" in extra:
+        # the vehicle flies: the survey resumes when it is back at the point it left, the inspection ends
+        # on the camera's coverage (the open-loop demo's vehicle never arrives, so it returns at once)
+        extra["detection_trigger"] += ["--cfg", "scenario.return_mode:position"]
     if "seafloor_mapper" in extra and world.realism.imaging.beam_support <= 1.0:
         # the ideal world's sonar is a hypothetical one whose beam stops at +-s/2: the mapper is told so
         extra["seafloor_mapper"] += ["--cfg", f"elevation_patterns:{{{profile.name}: {{shape: hard}}}}"]
@@ -121,11 +146,14 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         quiet=opts.quiet,
         record=opts.record,
         record_meta=meta,
+        pace_also={"detection_trigger": ""} if opts.closed_loop else None,
     )
     rec, launcher, consumers, completed = run.watch, run.launcher, run.consumers, run.completed
     keys = rec.keys
     duration = run.duration_s
-    summary = build_summary(scenario, seed, rec, launcher, consumers, duration, completed, realism=realism)
+    summary = build_summary(
+        scenario, seed, rec, launcher, consumers, duration, completed, realism=realism, flown=flown
+    )
     summary["stopped"] = run.stopped  # why an incomplete run ended (None when it completed)
     nees = summary["navigation"].pop("nees", None)  # per ping: for flsight evaluate, not the summary
     if nees is not None:
@@ -146,13 +174,22 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         summary["tracker"]["fan_png"] = rec.fan.write(out / "fan.png", keys.vehicle_id)
         summary["tracker"]["fan_ping"] = rec.fan.best_seq
         argv = launcher.children["obstacle_tracker"].argv
-        summary["tracker"].update(tracker_truth_results(scenario_arg, seed, realism, rec, argv))
+        summary["tracker"].update(
+            tracker_truth_results(scenario_arg, seed, realism, rec, argv, frames=frames, flown=flown)
+        )
     if "detection_trigger" in launcher.children:
         trig = trigger_results(scenario, seed, rec, out, realism=realism)
         per_object = trig.pop("object_triggers")
         summary.update(trig)
         for o in summary.get("objects", []):
             o.update(per_object.get(o["id"], {}))
+        if opts.closed_loop:
+            from .inspection import inspection_results
+
+            trig_argv = launcher.children["detection_trigger"].argv
+            summary["inspection"] = inspection_results(
+                truth_simulation(scenario, seed, realism, flown), rec, out, trig_argv
+            )
     (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n")
     (out / "report.md").write_text(render_report(summary))
     if not opts.quiet:
@@ -161,8 +198,34 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     return summary
 
 
+CLOSED_LOOP_BRIDGE = ["lockstep_lead_s:0.75", "command_delay_s:2.0"]
+"""A closed-loop run's bridge: a command takes effect 2 s after its stamp, later than anything the
+lockstep bridge sends ahead of the trigger (its window, 4 pings, and a 0.75 s lead: the slowest sensor,
+a 4 Hz altimeter, plus its latency)."""
+
+
+def closed_loop_frames(scenario: Any) -> int:
+    """Pings for a closed-loop mission over ``scenario``: its own, and 150 s more per object (a goto, a
+    pass or a pattern and the way back at survey speed), so that the survey is still flown to its end."""
+    rate = scenario.frame_rate_hz or 10.0
+    return int(scenario.frames + 150.0 * rate * len(scenario.objects))
+
+
+def truth_simulation(scenario: Any, seed: int, realism: str | None, flown: Path | None = None):
+    """The simulation the bridge ran, for the truth: with ``flown`` (a closed-loop run's log) it flies the
+    commands the bridge's vehicle flew, so its trajectory and sensors are the bridge's."""
+    from .sensor_bridge.sim.simulation import Simulation
+
+    sim = Simulation(scenario, seed=seed, realism=realism)
+    if flown is not None and Path(flown).exists():
+        from .sensor_bridge.closed_loop import replay_flown
+
+        replay_flown(sim, flown)
+    return sim
+
+
 def nav_accuracy(
-    scenario: Any, seed: int, nav: dict[int, NavState], realism: str | None = None
+    scenario: Any, seed: int, nav: dict[int, NavState], realism: str | None = None, flown: Path | None = None
 ) -> dict[str, Any]:
     """Navigated position against the simulator's true pose at each ping (``realism``: the world the
     bridge simulated, None the scenario's own). A state with a geodetic origin (set by the first position
@@ -170,11 +233,10 @@ def nav_accuracy(
     scenario's NED through the scenario's ``origin`` (services.common.geodesy), so a fix's error counts;
     a state without one is compared in the local frame, its (0, 0) taken as the scenario's."""
     from .common.geodesy import GeoOrigin
-    from .sensor_bridge.sim.simulation import Simulation
 
     if not nav:
         return {"states": 0}
-    sim = Simulation(scenario, seed=seed, realism=realism)
+    sim = truth_simulation(scenario, seed, realism, flown)
     seqs = sorted(nav)
     stamps = np.array([nav[s].header.stamp_ns for s in seqs])
     truth = np.asarray(sim.true_state(np.array([sim.time_s(int(t)) for t in stamps])).position_ned)
@@ -341,7 +403,13 @@ def tracker_results(stats: dict[str, float]) -> dict[str, Any]:
 
 
 def tracker_truth_results(
-    scenario_arg: str, seed: int, realism: str | None, rec: BusWatch, tracker_argv: list[str]
+    scenario_arg: str,
+    seed: int,
+    realism: str | None,
+    rec: BusWatch,
+    tracker_argv: list[str],
+    frames: int | None = None,
+    flown: Path | None = None,
 ) -> dict[str, Any]:
     """The tracker against the simulator's per-ping echo truth (issue 16 item 1; definitions in
     :mod:`services.tracker_truth`): the tracker's pipeline replayed on the frames the bridge simulated
@@ -354,8 +422,12 @@ def tracker_truth_results(
     from .tracker_truth import ImageGeometry, Replay, TruthScorer, replay_tracker, tracks_at_ping
 
     settings = parse_settings("obstacle_tracker", TrackerSettings, tracker_argv[3:])
-    src = SimSource(scenario_arg, seed=seed, realism=realism)
+    src = SimSource(scenario_arg, seed=seed, realism=realism, frames=frames)
     sim = src.sim
+    if flown is not None and Path(flown).exists():  # the vehicle flew the trigger's commands
+        from .sensor_bridge.closed_loop import replay_flown
+
+        replay_flown(sim, flown)
     frames: dict[int, Any] = {}
 
     def pings():
@@ -443,6 +515,7 @@ def build_summary(
     duration: float,
     completed: bool,
     realism: str | None = None,
+    flown: Path | None = None,
 ) -> dict[str, Any]:
     services = {}
     for name in launcher.children:
@@ -470,7 +543,7 @@ def build_summary(
         "completed": completed,
         "services": services,
         "missing_services": missing,
-        "navigation": nav_accuracy(scenario, seed, rec.nav, realism),
+        "navigation": nav_accuracy(scenario, seed, rec.nav, realism, flown),
     }
 
 
@@ -567,6 +640,48 @@ def _tracker_truth_lines(t: dict[str, Any]) -> list[str]:
             if rp.get("matches_live")
             else f"does NOT reproduce the live tracker's: {rp.get('replayed')} against {rp.get('live')}"
         ),
+    ]
+    return lines
+
+
+def _inspection_lines(i: dict[str, Any]) -> list[str]:
+    """The closed loop (services/inspection.py): a timeline and the truth per trigger served, the mission."""
+    cam, m = i["camera"], i["mission"]
+
+    def f(v: Any, nd: int = 1) -> str:
+        return "–" if v is None else f"{v:.{nd}f}" if isinstance(v, float) else str(v)
+
+    lines = [
+        "",
+        "## Approach and inspect (closed loop)",
+        "",
+        f"The vehicle flew the trigger's commands. Camera: {cam['fov_along_deg']:g}° × "
+        f"{cam['fov_across_deg']:g}° field of view, {cam['visibility_m']:g} m visibility; an inspection "
+        f"ends when navigation's estimate of the coverage reaches {i['coverage_target']:.0%}. Times in s "
+        "after the start.",
+        "",
+        "| trigger | object | detected | approach | arrived | inspected | back on line | ended "
+        "| true coverage | height before → after (true) | return error (m) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for e in i["triggers"]:
+        before, after = f(e.get("height_before_m"), 2), f(e.get("height_after_m"), 2)
+        cov = e.get("camera_coverage")
+        lines.append(
+            f"| {e['trigger_id']} | {e.get('object_id') or 'none'} | {f(e.get('detected_s'))} | "
+            f"{f(e.get('approach_s'))} | {f(e.get('arrived_s'))} | {f(e.get('inspected_s'))} | "
+            f"{f(e.get('back_on_line_s'))} | {e.get('end') or 'not ended'} | "
+            f"{'–' if cov is None else f'{cov:.0%}'} | {before} → {after} ({f(e.get('true_height_m'), 2)}) | "
+            f"{f(e.get('return_distance_m'), 2)} |"
+        )
+    lines += [
+        "",
+        f"- inspections: {f(m['inspection_time_s'])} s, {f(m['inspection_distance_m'])} m flown; survey "
+        f"line not flown by the end: {f(m['survey_not_flown_m'])} m (completed: {m['survey_completed']})",
+        f"- false inspections: {i['false_inspections']}; commands {m['commands']} "
+        f"({m['commands_flown']} flown, {m['commands_late']} late)",
+        f"- lowest altitude {f(m['min_altitude_m'], 2)} m (limit {m['min_altitude_limit_m']} m); least "
+        f"clearance over an object's top {f(m['min_clearance_over_objects_m'], 2)} m",
     ]
     return lines
 
@@ -681,6 +796,8 @@ def render_report(s: dict[str, Any]) -> str:
                 "",
                 f"![sonar fan with tracks]({t['fan_png']})",
             ]
+    if "inspection" in s:
+        lines += _inspection_lines(s["inspection"])
     lines += ["", "## Navigation (against ground truth)", ""]
     if nav.get("states"):
         pct = nav["final_error_percent_of_distance"]

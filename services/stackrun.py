@@ -28,7 +28,7 @@ from schemas.keys import Keys
 from schemas.nav import NavState
 from schemas.sonar import SonarFrame
 from schemas.tracking import Detections, Flows, Tracks
-from schemas.trigger import InspectionTrigger
+from schemas.trigger import InspectionTrigger, MissionCommand, TriggerState
 
 from .common.config import ZenohSettings
 from .common.launcher import Launcher
@@ -127,6 +127,8 @@ class BusWatch:
         self.lock = threading.Lock()
         self.nav: dict[int, NavState] = {}
         self.triggers: list[InspectionTrigger] = []
+        self.states: list[TriggerState] = []  # the approach-and-inspect transitions, as published
+        self.commands: list[MissionCommand] = []
         self.health: dict[str, Health] = {}
         self.alive: set[str] = set()
         self.rejected = 0
@@ -150,6 +152,15 @@ class BusWatch:
             return
         with self.lock:
             self.triggers.append(m)
+
+    def on_typed(self, sample: zenoh.Sample, cls: type, into: list) -> None:
+        try:
+            m = decode(sample.payload.to_bytes(), cls, str(sample.key_expr))
+        except DecodeError:
+            self.rejected += 1
+            return
+        with self.lock:
+            into.append(m)
 
     def trigger_caught_up(self) -> bool:
         """The trigger has taken every scan line the mapper published (on its grid, or refused: its ping's
@@ -285,13 +296,16 @@ def run_lockstep(
     record: str | Path | None = None,
     record_meta: dict[str, str] | None = None,
     on_tick: Callable[[BusWatch], None] | None = None,
+    pace_also: dict[str, str] | None = None,
 ) -> StackRun:
     """Run every service of ``deploy`` with the bridge in lockstep over ``source_cfg`` (bridge settings
     as ``key:value``) and ``extra`` command-line arguments per service, until every consumer processed
     the last frame the bridge published, a service failed on its configuration, or ``timeout_s``.
 
     ``frames_expected``: the frames the source holds (``None`` when unknown); a run completes when the
-    bridge published that many and every consumer caught up. Each service's log lines go to
+    bridge published that many and every consumer caught up. ``pace_also``: further lockstep consumers
+    (service → per-ping topic, "" for its health alone: the trigger whose commands the vehicle flies).
+    Each service's log lines go to
     ``log_path``. A progress line (frames, rate, ETA) goes to stderr unless ``quiet``.
     """
     port = free_port()
@@ -309,7 +323,9 @@ def run_lockstep(
         deploy, router_listen=[endpoint], host_router=False, on_line=lambda *_: None, validate=False
     )
     consumers = {n: t for n, t in PER_PING_TOPIC.items() if n in probe.children}
-    pace = "{" + ", ".join(f"{n}: {t}" for n, t in consumers.items()) + "}"
+    consumers.update({n: t for n, t in (pace_also or {}).items() if n in probe.children})
+    empty = "''"  # a consumer paced on its health alone
+    pace = "{" + ", ".join(f"{n}: {t or empty}" for n, t in consumers.items()) + "}"
     common = ["--cfg", "health_period_s:0.25"]
     args = {name: [*common, *extra.get(name, [])] for name in probe.children}
     args["sensor_bridge"] = (
@@ -337,6 +353,12 @@ def run_lockstep(
         subs = [
             session.declare_subscriber(keys.nav_state, watch.on_nav),
             session.declare_subscriber(keys.trigger_event, watch.on_trigger),
+            session.declare_subscriber(
+                keys.trigger_state, lambda x: watch.on_typed(x, TriggerState, watch.states)
+            ),
+            session.declare_subscriber(
+                keys.cmd_approach, lambda x: watch.on_typed(x, MissionCommand, watch.commands)
+            ),
             session.declare_subscriber(f"{keys.prefix}/status/*", watch.on_health),
             session.liveliness().declare_subscriber(f"{keys.prefix}/health/*", watch.on_token, history=True),
         ]

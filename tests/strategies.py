@@ -318,6 +318,8 @@ def mission_command(draw):
         altitude_m=draw(st.none() | positive),
         timeout_s=draw(st.none() | positive),
         survey_line=draw(st.none() | st.integers(0, 50)),
+        extent_m=draw(st.none() | vec(2)),
+        object_height_m=draw(st.none() | positive),
     )
 
 

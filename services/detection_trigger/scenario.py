@@ -13,16 +13,26 @@ Every call returns a :class:`ScenarioOutput`: the transitions it made (state, pr
 reason) and the mission commands the vehicle controller needs, the values of
 ``schemas.trigger.TriggerState`` and ``schemas.trigger.MissionCommand``:
 
-* entering APPROACH: ``goto`` a waypoint over the object at ``inspection_altitude_m``, with
+* entering APPROACH: ``goto`` a waypoint over the object at ``inspection_altitude_m`` (higher over a
+  tall object: ``inspection_clearance_m`` above its top at height + 2σ), with
   ``approach_timeout_s``; again (same trigger, no transition) when a revision moves the object by more
   than ``waypoint_update_m``;
 * entering INSPECT (the vehicle within ``arrival_radius_m`` of the waypoint, horizontally): ``inspect``
-  over it for ``inspect_duration_s``; then RETURN (reason ``inspected``);
+  over it (its extent and height with it). ``inspect_until: coverage`` (default): the camera
+  (:mod:`services.common.camera`), placed by each navigation state with its heading and altitude from
+  the approach on, images the trigger's footprint cells on the object's top; at ``coverage_target`` the
+  machine goes to RETURN (reason ``inspected``). A vehicle that passed the area and is
+  ``reinspect_distance_m`` beyond it short of the target is sent over it again (``inspect``), up to
+  ``max_inspect_passes`` (then ``inspect_incomplete``); after ``inspect_timeout_s``, ``inspect_timeout``.
+  A revision that moves the object or widens its footprint by more than ``waypoint_update_m`` during
+  the inspection asks for the pattern again over the new area;
+  ``inspect_until: duration``: RETURN after ``inspect_duration_s`` (reason ``inspected``);
 * APPROACH past its timeout: RETURN (reason ``timeout``);
 * entering RETURN: ``resume_survey`` at ``survey_altitude_m`` towards the point where the survey was left
-  and its survey line; back to SEARCH when the vehicle is within ``return_radius_m`` of that point (and
-  within ``altitude_tolerance_m`` of the survey altitude when an altitude is given), after
-  ``return_timeout_s``, or at once when ``return_mode`` is ``"immediate"`` (simulation).
+  and its survey line; back to SEARCH when the vehicle is within ``return_radius_m`` of that point, or of
+  the survey line through it ahead of it and heading along it (headings known), and within
+  ``altitude_tolerance_m`` of the survey altitude when an altitude is given; after ``return_timeout_s``;
+  or at once when ``return_mode`` is ``"immediate"`` (a vehicle that does not fly).
 
 Triggers that arrive while the machine is busy wait in a FIFO queue; the next one starts when the
 machine is back in SEARCH. With ``require_acknowledge`` a trigger waits until an operator acknowledges
@@ -31,9 +41,9 @@ trigger aborts it to RETURN, of a queued one removes it; a vetoed trigger is nev
 active inspection (the queue goes on). Commands from anyone else raise
 :class:`UnauthorisedOperatorError` and are counted in ``rejected_commands``.
 
-The vehicle need not fly (simulation): the machine moves only on :meth:`ScenarioMachine.step` with a time
-and a vehicle position, so a test (or the demo) drives it by those inputs alone. Nothing here imports
-the transport.
+The machine moves only on :meth:`ScenarioMachine.step` with a time and a vehicle position (and heading
+and altitude), so a test drives it by those inputs alone; the closed-loop demo's simulated vehicle flies
+its commands (services/sensor_bridge/sim/guidance.py). Nothing here imports the transport.
 """
 
 from __future__ import annotations
@@ -48,6 +58,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.errors import FlsightError
 
+from ..common.camera import CameraModel, footprint_points
 from .objects import TriggerEvent
 
 __all__ = [
@@ -87,12 +98,46 @@ class ScenarioConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     inspection_altitude_m: float = Field(1.5, gt=0, description="Altitude for the camera inspection (m).")
+    inspection_clearance_m: float = Field(
+        0.75,
+        gt=0,
+        description="Over a tall object the inspection flies at least this far above its top, taken at the "
+        "trigger's height + 2σ (m): the altitude is max(inspection_altitude_m, that).",
+    )
     survey_altitude_m: float = Field(3.0, gt=0, description="Altitude of the sonar survey to return to (m).")
     approach_timeout_s: float = Field(120.0, gt=0, description="Give up the approach after this long (s).")
     arrival_radius_m: float = Field(
         1.0, gt=0, description="Within this horizontal distance of the waypoint the inspection starts (m)."
     )
-    inspect_duration_s: float = Field(20.0, gt=0, description="How long the inspection lasts (s).")
+    inspect_until: Literal["coverage", "duration"] = Field(
+        "coverage",
+        description="'coverage': the inspection ends when the camera, placed by the navigation, has imaged "
+        "coverage_target of the object's footprint (or after inspect_timeout_s); 'duration': after "
+        "inspect_duration_s (a vehicle that does not fly, or reports no heading).",
+    )
+    inspect_duration_s: float = Field(
+        20.0, gt=0, description="How long the inspection lasts (s; 'duration')."
+    )
+    inspect_timeout_s: float = Field(
+        240.0, gt=0, description="An inspection short of its coverage ends after this long (s; 'coverage')."
+    )
+    coverage_target: float = Field(
+        0.95, gt=0, le=1, description="Fraction of the footprint the camera must image ('coverage')."
+    )
+    reinspect_distance_m: float = Field(
+        15.0,
+        gt=0,
+        description="'coverage': a vehicle this far from the area (beyond its half extent) after passing "
+        "over it short of the coverage is sent over it again (m; above the pattern's turns, 2 turn radii).",
+    )
+    max_inspect_passes: int = Field(
+        3, ge=1, description="'coverage': passes over the area before the inspection ends short of it."
+    )
+    camera_fov_along_deg: float = Field(45.0, gt=0, lt=170, description="Camera field of view along (deg).")
+    camera_fov_across_deg: float = Field(60.0, gt=0, lt=170, description="Camera field of view across (deg).")
+    camera_visibility_m: float = Field(
+        2.5, gt=0, description="Slant range the camera sees to in this water (m; turbidity)."
+    )
     return_mode: Literal["position", "immediate"] = Field(
         "position",
         description="'position': back in SEARCH when the vehicle is back at the survey point and altitude; "
@@ -120,7 +165,8 @@ class ScenarioConfig(BaseModel):
 class Transition:
     """One state change at ``stamp_ns`` (UTC ns): ``previous`` → ``state`` for ``trigger_id``, by ``reason``.
 
-    Reasons: trigger, arrived, inspected, timeout, veto, abort, resumed, return_timeout, simulation.
+    Reasons: trigger, arrived, inspected, inspect_timeout, timeout, veto, abort, resumed, return_timeout,
+    simulation.
     """
 
     stamp_ns: int
@@ -138,7 +184,9 @@ class MissionCommandOut:
     its down is the object's seafloor down minus the inspection altitude, or the vehicle's last down
     when the seafloor depth is unknown, NaN only when neither is known; hold ``altitude_m``).
     ``altitude_m``: altitude to hold (m above the seafloor). ``timeout_s``: give up after (s).
-    ``survey_line``: the survey leg to resume (resume_survey only, None if never told).
+    ``survey_line``: the survey leg to resume (resume_survey only, None if never told). ``extent_ne``
+    ``(2,)``: north/east extent of the area to inspect (m; goto and inspect), else None;
+    ``object_height_m`` its top above the seafloor (m), the camera's footprint being smaller on it.
     """
 
     stamp_ns: int
@@ -148,6 +196,8 @@ class MissionCommandOut:
     altitude_m: float
     timeout_s: float
     survey_line: int | None = None
+    extent_ne: np.ndarray | None = None
+    object_height_m: float | None = None
 
 
 @dataclass
@@ -185,6 +235,19 @@ class ScenarioMachine:
         self._vehicle = np.full(3, np.nan)
         self._survey_line: int | None = None
         self._resume_point = np.full(3, np.nan)
+        cfg = self.config
+        self.camera = CameraModel(
+            cfg.camera_fov_along_deg, cfg.camera_fov_across_deg, cfg.camera_visibility_m
+        )
+        self._poses: list[tuple[float, float, float, float]] = []  # (n, e, yaw, altitude) since APPROACH
+        self._points = np.zeros((0, 2))  # the active trigger's footprint, as cell centres
+        self._point_height = 0.0
+        self._seen = np.zeros(0, bool)
+        self._yaw: float | None = None  # the newest heading stepped on (rad)
+        self._resume_heading: float | None = None  # the heading where the survey was left
+        self._passes, self._over_area = 0, False  # passes over the area; near it since the last one
+        self.coverage_of: dict[str, float] = {}
+        """Per trigger served: the fraction of its footprint the camera imaged (navigation's estimate)."""
 
     # -- views --------------------------------------------------------------------------------
 
@@ -219,6 +282,13 @@ class ScenarioMachine:
                 waiting.append(tid)
             self._status[tid] = status
         self._queue = deque([*interrupted, *waiting])
+
+    @property
+    def coverage(self) -> float | None:
+        """The active trigger's footprint fraction imaged so far (None when no trigger is active)."""
+        if self.active_trigger_id is None:
+            return None
+        return self.coverage_of.get(self.active_trigger_id, 0.0)
 
     @property
     def trigger_ids(self) -> tuple[str, ...]:
@@ -262,6 +332,8 @@ class ScenarioMachine:
             return out
         old = self._triggers[tid]
         self._triggers[tid] = event
+        if tid == self.active_trigger_id:
+            self._footprint(event)  # a closer look: the coverage is of the object as now estimated
         if tid == self.active_trigger_id and self.state == "APPROACH":
             moved = _horizontal_distance(old.position_ned, event.position_ned)
             if moved > self.config.waypoint_update_m:
@@ -269,6 +341,20 @@ class ScenarioMachine:
                 elapsed = (int(now_ns) - self._entered_ns) * 1e-9
                 remaining = max(self.config.approach_timeout_s - elapsed, 1e-3)
                 out.commands.append(self._goto(now_ns, tid, remaining))
+        elif tid == self.active_trigger_id and self.state == "INSPECT":
+            # a closer look moved or widened the area: the pattern is flown again over the new one
+            moved = _horizontal_distance(old.position_ned, event.position_ned)
+            grown = float(np.max(np.asarray(event.footprint_m) - np.asarray(old.footprint_m)))
+            if max(moved, grown) > self.config.waypoint_update_m and self.config.inspect_until == "coverage":
+                self._waypoint = self._waypoint_over(event)
+                elapsed = (int(now_ns) - self._entered_ns) * 1e-9
+                out.commands.append(
+                    MissionCommandOut(
+                        int(now_ns), "inspect", tid, self._waypoint.copy(), self._altitude(),
+                        max(self.config.inspect_timeout_s - elapsed, 1e-3), extent_ne=self._extent(),
+                        object_height_m=self._object_height(),
+                    )
+                )  # fmt: skip
         return out
 
     def step(
@@ -277,42 +363,59 @@ class ScenarioMachine:
         vehicle_position_ned: np.ndarray,
         altitude_m: float | None = None,
         survey_line: int | None = None,
+        yaw_rad: float | None = None,
     ) -> ScenarioOutput:
         """Advance with the time ``now_ns`` (UTC ns) and the vehicle position (m, world NED, ``(3,)``).
 
-        ``altitude_m``: vehicle altitude (m; None unknown) for the return check. ``survey_line``: the leg
-        the survey is on (recorded in SEARCH, resumed after the inspection).
+        ``altitude_m``: vehicle altitude (m; None unknown) for the return check and the camera.
+        ``survey_line``: the leg the survey is on (recorded in SEARCH, resumed after the inspection).
+        ``yaw_rad``: heading (rad; None unknown), which turns the camera's footprint.
         """
         cfg = self.config
         now_ns = int(now_ns)
         self._vehicle = np.asarray(vehicle_position_ned, float).reshape(3).copy()
         out = ScenarioOutput()
+        self._yaw = float(yaw_rad) if yaw_rad is not None and math.isfinite(yaw_rad) else None
         if self.state == "SEARCH":
             if survey_line is not None:
                 self._survey_line = int(survey_line)
             out.extend(self._dispatch(now_ns))
             return out
         elapsed = (now_ns - self._entered_ns) * 1e-9
+        if self.state in ("APPROACH", "INSPECT") and yaw_rad is not None and altitude_m is not None:
+            if math.isfinite(yaw_rad) and math.isfinite(altitude_m):
+                north, east = float(self._vehicle[0]), float(self._vehicle[1])
+                self._look(north, east, float(yaw_rad), float(altitude_m))
         if self.state == "APPROACH":
             if _horizontal_distance(self._vehicle, self._waypoint) <= cfg.arrival_radius_m:
                 out.transitions.append(self._enter(now_ns, "INSPECT", "arrived"))
+                self._passes, self._over_area = 1, True
                 out.commands.append(
                     MissionCommandOut(
                         now_ns,
                         "inspect",
                         self.active_trigger_id,
                         self._waypoint.copy(),
-                        cfg.inspection_altitude_m,
-                        cfg.inspect_duration_s,
+                        self._altitude(),
+                        cfg.inspect_duration_s if cfg.inspect_until == "duration" else cfg.inspect_timeout_s,
+                        extent_ne=self._extent(),
+                        object_height_m=self._object_height(),
                     )
                 )
             elif elapsed >= cfg.approach_timeout_s:
                 out.extend(self._to_return(now_ns, "timeout", "timeout"))
         elif self.state == "INSPECT":
-            if elapsed >= cfg.inspect_duration_s:
+            if cfg.inspect_until == "duration":
+                if elapsed >= cfg.inspect_duration_s:
+                    out.extend(self._to_return(now_ns, "inspected", "inspected"))
+            elif (self.coverage or 0.0) >= cfg.coverage_target:
                 out.extend(self._to_return(now_ns, "inspected", "inspected"))
+            elif elapsed >= cfg.inspect_timeout_s:
+                out.extend(self._to_return(now_ns, "inspect_timeout", "timeout"))
+            else:
+                out.extend(self._another_pass(now_ns))
         elif self.state == "RETURN":
-            near = _horizontal_distance(self._vehicle, self._resume_point) <= cfg.return_radius_m
+            near = self._back_on_line()
             if altitude_m is not None and math.isfinite(altitude_m):
                 near = near and abs(altitude_m - cfg.survey_altitude_m) <= cfg.altitude_tolerance_m
             if near or not np.isfinite(self._resume_point[:2]).all():
@@ -380,7 +483,11 @@ class ScenarioMachine:
             self.active_trigger_id = tid
             self._status[tid] = "active"
             self._resume_point = self._vehicle.copy()  # where the survey is left
+            self._resume_heading = self._yaw
             self._waypoint = self._waypoint_over(self._triggers[tid])
+            self._poses = []
+            self.coverage_of[tid] = 0.0
+            self._footprint(self._triggers[tid])
             out.transitions.append(self._enter(now_ns, "APPROACH", "trigger"))
             out.commands.append(self._goto(now_ns, tid, self.config.approach_timeout_s))
             break
@@ -414,12 +521,98 @@ class ScenarioMachine:
         return out
 
     def _waypoint_over(self, event: TriggerEvent) -> np.ndarray:
-        down = float(event.position_ned[2]) - self.config.inspection_altitude_m
+        down = float(event.position_ned[2]) - self._altitude(event)
         if not math.isfinite(down):
             down = float(self._vehicle[2])
         return np.array([float(event.position_ned[0]), float(event.position_ned[1]), down])
 
     def _goto(self, now_ns: int, tid: str, timeout_s: float) -> MissionCommandOut:
         return MissionCommandOut(
-            int(now_ns), "goto", tid, self._waypoint.copy(), self.config.inspection_altitude_m, timeout_s
-        )
+            int(now_ns), "goto", tid, self._waypoint.copy(), self._altitude(), timeout_s,
+            extent_ne=self._extent(), object_height_m=self._object_height(),
+        )  # fmt: skip
+
+    def _back_on_line(self) -> bool:
+        """RETURN: within ``return_radius_m`` of the point where the survey was left or, with headings
+        known, of the survey line through it (ahead of it, heading within 30° of the line's): a vehicle
+        that takes the survey up again beyond where it left it is back too."""
+        r = self.config.return_radius_m
+        if _horizontal_distance(self._vehicle, self._resume_point) <= r:
+            return True
+        if self._resume_heading is None or self._yaw is None:
+            return False
+        d = self._vehicle[:2] - self._resume_point[:2]
+        h = self._resume_heading
+        along, across = d[0] * math.cos(h) + d[1] * math.sin(h), -d[0] * math.sin(h) + d[1] * math.cos(h)
+        turned = abs(math.remainder(self._yaw - h, 2 * math.pi))
+        return bool(along >= 0.0 and abs(across) <= r and turned <= math.radians(30.0))
+
+    def _another_pass(self, now_ns: int) -> ScenarioOutput:
+        """'coverage': the vehicle went over the area and away, short of the coverage: once it is
+        ``reinspect_distance_m`` beyond the area, ``inspect`` again (it turns back), up to
+        ``max_inspect_passes``; then the inspection ends (reason ``inspect_incomplete``)."""
+        cfg, out = self.config, ScenarioOutput()
+        ext = self._extent()
+        reach = cfg.reinspect_distance_m + (0.5 * float(np.hypot(*ext)) if ext is not None else 0.0)
+        d = _horizontal_distance(self._vehicle, self._waypoint)
+        if d <= reach:
+            self._over_area = True
+            return out
+        if not self._over_area:
+            return out
+        self._over_area = False
+        if self._passes >= cfg.max_inspect_passes:
+            return self._to_return(now_ns, "inspect_incomplete", "timeout")
+        self._passes += 1
+        elapsed = (int(now_ns) - self._entered_ns) * 1e-9
+        out.commands.append(
+            MissionCommandOut(
+                now_ns, "inspect", self.active_trigger_id, self._waypoint.copy(), self._altitude(),
+                max(cfg.inspect_timeout_s - elapsed, 1e-3), extent_ne=ext,
+                object_height_m=self._object_height(),
+            )
+        )  # fmt: skip
+        return out
+
+    def _altitude(self, event: TriggerEvent | None = None) -> float:
+        """The inspection altitude over the active trigger's object (or ``event``'s): the configured one,
+        or ``inspection_clearance_m`` over its top at height + 2σ where that is higher."""
+        cfg = self.config
+        ev = event if event is not None else self._triggers.get(self.active_trigger_id or "")
+        if ev is None or not math.isfinite(ev.height_m):
+            return cfg.inspection_altitude_m
+        sigma = ev.height_sigma_m if math.isfinite(ev.height_sigma_m) else 0.0
+        return max(cfg.inspection_altitude_m, float(ev.height_m) + 2.0 * sigma + cfg.inspection_clearance_m)
+
+    def _object_height(self) -> float | None:
+        ev = self._triggers.get(self.active_trigger_id or "")
+        return None if ev is None or not math.isfinite(ev.height_m) else max(float(ev.height_m), 0.0)
+
+    def _extent(self) -> np.ndarray | None:
+        ev = self._triggers.get(self.active_trigger_id or "")
+        return None if ev is None else np.asarray(ev.footprint_m, float).copy()
+
+    # -- the camera's coverage (services.common.camera) ---------------------------------------
+
+    def _footprint(self, ev: TriggerEvent) -> None:
+        """The active trigger's footprint as points (at most ~4000, at least 5 cm apart) to be imaged,
+        its top ``height_m`` above the floor; the poses seen so far are looked at again."""
+        box = np.asarray(ev.bbox_ne, float)
+        area = max((box[1] - box[0]) * (box[3] - box[2]), 0.0)
+        self._points = footprint_points(box, max(0.05, math.sqrt(area / 4000.0)))
+        self._point_height = float(ev.height_m) if math.isfinite(ev.height_m) else 0.0
+        self._seen = np.zeros(len(self._points), bool)
+        poses = self._poses
+        self._poses = []
+        for pose in poses:
+            self._look(*pose)
+
+    def _look(self, north: float, east: float, yaw: float, altitude: float) -> None:
+        self._poses.append((north, east, yaw, altitude))
+        if self.active_trigger_id is None or not len(self._points):
+            return
+        todo = ~self._seen
+        if todo.any():
+            h = altitude - self._point_height  # the camera's height above the object's top
+            self._seen[todo] = self.camera.imaged(self._points[todo], np.array([north, east]), yaw, h)
+        self.coverage_of[self.active_trigger_id] = float(self._seen.mean())

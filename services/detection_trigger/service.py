@@ -200,6 +200,7 @@ class TriggerService(Service):
         self.ping_nav: OrderedDict[int, NavState] = OrderedDict()
         self.line_nav: NavState | None = None
         self.nav_first = FirstPerPing()  # a ping's first state is taken, its correction is not (publish_now)
+        self.answered_ping = -1  # the newest ping whose state the machine stepped on (health, lockstep pace)
         self.lines = 0
         self.evaluated_lines = 0
         self.refused_lines = 0  # scan lines taken in but not put on the grid (clock, navigation, unmappable)
@@ -347,7 +348,10 @@ class TriggerService(Service):
                 self.ping_nav[m.ping_seq] = m
                 while len(self.ping_nav) > _NAV_PING_MEMORY:
                     self.ping_nav.popitem(last=False)
-            self._apply(self.machine.step(m.header.stamp_ns, m.position_ned_m, m.altitude_m))
+            stepped = self.machine.step(m.header.stamp_ns, m.position_ned_m, m.altitude_m, yaw_rad=m.yaw_rad)
+            self._apply(stepped)
+            if m.ping_seq is not None:
+                self.answered_ping = max(self.answered_ping, m.ping_seq)
 
     def _judge_nav(self, m: NavState) -> None:
         """Remember a ping whose state exceeds the navigation limits (its scan line will be refused)."""
@@ -463,6 +467,8 @@ class TriggerService(Service):
                     altitude_m=c.altitude_m,
                     timeout_s=c.timeout_s,
                     survey_line=c.survey_line,
+                    extent_m=None if c.extent_ne is None else np.asarray(c.extent_ne, float),
+                    object_height_m=c.object_height_m,
                 )
             )
             self.out_seq["cmd"] += 1
@@ -575,7 +581,14 @@ class TriggerService(Service):
             "nav_over_limit_states": float(self.nav_over_limit_states),
             "cell_size_m": float(self.grid.cell_size_m),
         }
-        return h.model_copy(update={"stats": stats})
+        if self.machine.coverage is not None:
+            stats["inspection.coverage"] = float(self.machine.coverage)
+        update: dict = {"stats": stats}
+        if self.answered_ping >= 0:
+            # the newest ping whose navigation state the state machine has stepped on: a lockstep bridge
+            # whose vehicle flies this service's commands paces on it (sensor_bridge fly_commands)
+            update["last_input_seq"] = {**h.last_input_seq, self.keys.sonar_frame: self.answered_ping}
+        return h.model_copy(update=update)
 
 
 def main(settings: TriggerSettings) -> int:

@@ -29,7 +29,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterator
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -42,6 +42,9 @@ from ..common.config import ServiceSettings
 from ..common.service import Fifo, Service, TypedPublisher
 from .readers.errors import ReaderError
 from .sources import FixedMountSource, open_source
+
+if TYPE_CHECKING:
+    from .closed_loop import CommandFollower
 
 __all__ = ["BridgeSettings", "BridgeService", "FixedMountSettings", "main"]
 
@@ -134,6 +137,24 @@ class BridgeSettings(ServiceSettings):
     exit_when_done: bool = Field(
         False, description="Stop the process when the source is exhausted (flsight replay); else stay idle."
     )
+    frames: int | None = Field(
+        None, gt=0, le=100000, description="source=sim: pings to simulate instead of the scenario's frames."
+    )
+    fly_commands: bool = Field(
+        False,
+        description="source=sim: the simulated vehicle flies the trigger's mission commands (cmd/approach; "
+        "closed loop, services/sensor_bridge/closed_loop.py) instead of keeping its survey line.",
+    )
+    command_delay_s: float = Field(
+        2.0,
+        gt=0,
+        le=60,
+        description="fly_commands: a command takes effect this long after its stamp (the controller taking "
+        "up a new plan; s of measurement time). A lockstep run keeps it above its window and lead.",
+    )
+    flown_log: str | None = Field(
+        None, description="fly_commands: write every command flown, with its time, here (JSON lines)."
+    )
     fixed_mount: FixedMountSettings | None = Field(
         None,
         description="The sonar is on a fixed mount (a pole, a carriage): publish this attitude (and "
@@ -146,6 +167,17 @@ class BridgeSettings(ServiceSettings):
         if v != "clock" and v < 0:
             raise ValueError(f"must be 'clock' or an int >= 0, got {v}")
         return v
+
+    @model_validator(mode="after")
+    def _closed_loop(self) -> BridgeSettings:
+        if self.fly_commands and self.source != "sim":
+            raise ValueError("fly_commands needs source 'sim': only a simulated vehicle flies the commands")
+        if self.fly_commands and self.rate == "lockstep" and self.command_delay_s <= self.lockstep_lead_s:
+            raise ValueError(
+                f"fly_commands: command_delay_s ({self.command_delay_s} s) must exceed lockstep_lead_s "
+                f"({self.lockstep_lead_s} s), or commands would come after the simulation passed their time"
+            )
+        return self
 
 
 class BridgeService(Service):
@@ -165,6 +197,7 @@ class BridgeService(Service):
         self._heard: dict[str, int] = {}  # restarted: service -> newest stamp it holds of our topics
         self.resume_after_ns: int | None = None
         self.resume_skipped = 0
+        self.follower: CommandFollower | None = None
         if settings.seq_base != "clock":
             self.seq_base = settings.seq_base
 
@@ -172,6 +205,15 @@ class BridgeService(Service):
         self.source = open_source(self.settings)
         if self.settings.fixed_mount is not None:
             self.source = FixedMountSource(self.source, self.settings.fixed_mount)
+        if self.settings.fly_commands:
+            from .closed_loop import CommandFollower
+
+            self.follower = CommandFollower(
+                self.source.sim, self.settings.command_delay_s, self.settings.flown_log
+            )
+            self.source.follower = self.follower
+            self.subscribe("cmd/approach", self.follower.on_command, Fifo())
+            self.subscribe("nav/state", self.follower.on_nav, Fifo())
         for topic in self.source.topics:
             # sonar frames may be dropped under congestion when paced to the wall clock (a live sensor
             # does not wait); a lockstep or asap run must lose nothing, so every topic blocks there
@@ -179,7 +221,8 @@ class BridgeService(Service):
             self.pubs[topic] = self.publisher(topic, reliable=not (live and topic == "sonar/frame"))
         if self.settings.rate == "lockstep":
             for service, topic in self.settings.pace_on.items():
-                self.subscribe(topic, lambda m, k, s=service: self._advance(s, m.ping_seq), Fifo())
+                if topic:  # "": paced on its health alone (the trigger: the newest ping it stepped on)
+                    self.subscribe(topic, lambda m, k, s=service: self._advance(s, m.ping_seq), Fifo())
                 self.subscribe_key(
                     self.keys.status(service), Health, lambda m, k, s=service: self._heard_done(s, m), Fifo()
                 )
@@ -364,6 +407,8 @@ class BridgeService(Service):
         h = super().health()
         if self.done.is_set() and not self.stop_event.is_set():
             h = h.model_copy(update={"state": "finished"})
+        if self.follower is not None:
+            h = h.model_copy(update={"stats": {**h.stats, **self.follower.stats()}})
         if self.restarts:
             stats = {"resume.skipped_events": float(self.resume_skipped)}
             if self.resume_after_ns is not None:

@@ -61,12 +61,17 @@ class SimSource:
     """The simulator as a source (ground truth stays inside the simulator; see the demo)."""
 
     topics: tuple[str, ...] = SIM_TOPICS  # and nav/position where the simulation has position fixes
+    follower: Any = None  # closed loop: the vehicle flies the trigger's commands (closed_loop.py)
 
-    def __init__(self, scenario: str, seed: int | None = None, realism: str | None = None) -> None:
+    def __init__(
+        self, scenario: str, seed: int | None = None, realism: str | None = None, frames: int | None = None
+    ) -> None:
         from .sim.loading import load_scenario
         from .sim.simulation import Simulation
 
         self.scenario = load_scenario(scenario)
+        if frames is not None:  # a longer (or shorter) mission over the same scene
+            self.scenario = self.scenario.model_copy(update={"frames": int(frames)})
         self.sim = Simulation(self.scenario, seed=seed, realism=realism)
         self.profile = self.sim.profile
         if len(self.sim.position_fixes):  # GNSS at the surface, USBL (sim/navsensors.py)
@@ -174,6 +179,8 @@ class SimSource:
                     ),
                 )
             # TruePose: ground truth, never on the vehicle's bus
+            if self.follower is not None:  # the commands due by now change what comes next
+                self.follower.apply_due(self.sim.last_time_s(ev))
 
 
 class FileSource:
@@ -544,7 +551,12 @@ def _open_file(path: str, replay_topics: str) -> FileSource | McapSource:
 
 def open_source(settings: Any) -> SimSource | FileSource | McapSource | MergedSource:
     if settings.source == "sim":
-        return SimSource(settings.scenario, settings.seed, getattr(settings, "realism", None))
+        return SimSource(
+            settings.scenario,
+            settings.seed,
+            getattr(settings, "realism", None),
+            getattr(settings, "frames", None),
+        )
     if not settings.file:
         raise ConfigError("sensor_bridge: field file is required when source is 'file'")
     files = [settings.file, *getattr(settings, "more_files", [])]

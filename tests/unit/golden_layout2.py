@@ -280,6 +280,8 @@ def golden_messages() -> dict[type[S.Message], S.Message]:
         altitude_m=4.5,
         timeout_s=120.0,
         survey_line=3,
+        extent_m=np.array([2.5, 1.75]),
+        object_height_m=0.65,
     )
     build(S.OperatorCommand, 17, action="veto", trigger_id="trg-0010", operator="op-bob")
     build(

@@ -46,6 +46,7 @@ CFG = ScenarioConfig(
     survey_altitude_m=3.0,
     approach_timeout_s=60,
     arrival_radius_m=1.0,
+    inspect_until="duration",
     inspect_duration_s=10,
     return_radius_m=2.0,
     return_timeout_s=90,
@@ -226,3 +227,73 @@ def test_restore_serves_queued_and_interrupted_triggers_and_not_ended_ones():
         m.restore(events, saved)  # only a fresh machine
     with pytest.raises(ScenarioError):
         ScenarioMachine(CFG).restore(events[:1], {"trg-0001": ("lost", False, None)})
+
+
+def _pass(m, t0_s, north0, north1, east=0.3, altitude=1.5, yaw=0.0, rate_hz=10.0, speed=1.0):
+    """Fly the vehicle from north0 to north1 along east at altitude, stepping the machine; returns outputs."""
+    out, t, n = [], t0_s, north0
+    step = speed / rate_hz
+    sign = 1.0 if north1 >= north0 else -1.0
+    while sign * (north1 - n) > 0:
+        out.append(m.step(int(t * S), np.array([n, east, 16.5]), altitude, yaw_rad=yaw))
+        n += sign * step
+        t += 1.0 / rate_hz
+    return out, t
+
+
+def test_coverage_ends_the_inspection_once_the_camera_imaged_the_footprint():
+    cfg = CFG.model_copy(update={"inspect_until": "coverage", "coverage_target": 0.95})
+    m = ScenarioMachine(cfg)
+    m.step(0, np.array([0.0, 0.3, 15.0]), 3.0)
+    m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S)
+    outs, _ = _pass(m, 1.0, 0.0, 20.0)
+    trans = [t for o in outs for t in o.transitions]
+    cmds = [c for o in outs for c in o.commands]
+    assert [(t.state, t.reason) for t in trans] == [("INSPECT", "arrived"), ("RETURN", "inspected")]
+    assert cmds[0].command == "inspect" and np.allclose(cmds[0].extent_ne, [1.0, 1.0])
+    # the camera's swath at 1.5 - 0.5 m above the top is 1.15 m: 1 m wide box, track over its centre
+    assert m.coverage_of["trg-0001"] >= 0.95
+    # it returned when the box's far edge came into the footprint, not at the end of the pass
+    assert trans[1].stamp_ns < (1.0 + 12.5 / 1.0) * S
+
+
+def test_a_pass_beside_the_area_is_flown_again_then_given_up():
+    cfg = CFG.model_copy(
+        update={"inspect_until": "coverage", "max_inspect_passes": 2, "reinspect_distance_m": 5.0}
+    )
+    m = ScenarioMachine(cfg)
+    m.step(0, np.array([0.0, 0.3, 15.0]), 3.0)
+    m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S)
+    # the vehicle's track passes 0.9 m beside the box's centre: within the arrival radius, outside the swath
+    outs, t = _pass(m, 1.0, 0.0, 22.0, east=1.2)
+    outs2, t = _pass(m, t, 22.0, -5.0, east=1.2, yaw=np.pi)
+    cmds = [c.command for o in outs + outs2 for c in o.commands]
+    trans = [(x.state, x.reason) for o in outs + outs2 for x in o.transitions]
+    assert cmds == ["inspect", "inspect", "resume_survey"]
+    assert trans == [("INSPECT", "arrived"), ("RETURN", "inspect_incomplete")]
+    assert m.status("trg-0001") == "timeout"
+    assert m.coverage_of["trg-0001"] < 0.95
+
+
+def test_a_tall_object_is_inspected_from_above_its_top():
+    m = ScenarioMachine(CFG)
+    m.step(0, np.array([0.0, 0.3, 15.0]), 3.0)
+    tall = _trigger(1, 12.0, 0.3)
+    tall = type(tall)(**{**tall.__dict__, "height_m": 1.6, "height_sigma_m": 0.1})
+    (goto,) = m.on_trigger(tall, 1 * S).commands
+    assert goto.altitude_m == pytest.approx(1.6 + 0.2 + CFG.inspection_clearance_m)
+    assert goto.waypoint_ned[2] == pytest.approx(18.0 - goto.altitude_m)
+
+
+def test_back_on_the_survey_line_ahead_of_where_it_was_left():
+    m = ScenarioMachine(CFG)
+    m.step(0, np.array([4.0, 0.0, 15.0]), 3.0, yaw_rad=0.0)  # heading north along east = 0
+    m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S)
+    m.step(2 * S, np.array([12.0, 0.3, 16.5]), 1.5, yaw_rad=0.0)
+    m.operator("abort", None, "alice", 3 * S)
+    assert m.state == "RETURN"
+    # beside the line, or across it, or heading the other way: not yet
+    for pos, yaw in (([20.0, 3.0], 0.0), ([20.0, 0.5], 1.2), ([20.0, 0.5], np.pi), ([1.0, 0.5], 0.0)):
+        assert not m.step(4 * S, np.array([*pos, 15.0]), 3.0, yaw_rad=yaw).transitions
+    out = m.step(5 * S, np.array([25.0, 1.5, 15.0]), 3.0, yaw_rad=0.2)
+    assert [(t.state, t.reason) for t in out.transitions] == [("SEARCH", "resumed")]

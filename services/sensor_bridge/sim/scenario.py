@@ -84,6 +84,21 @@ class TrajectorySpec(_Model):
         return v
 
 
+class CameraSpec(_Model):
+    """The inspection camera (services.common.camera.CameraModel) and how far one sees in this water."""
+
+    fov_along_deg: float = Field(45.0, gt=0, lt=170, description="Field of view along the vehicle (deg).")
+    fov_across_deg: float = Field(60.0, gt=0, lt=170, description="Field of view across the vehicle (deg).")
+    visibility_m: float = Field(
+        2.5, gt=0, description="Slant range beyond which the water's turbidity hides everything (m)."
+    )
+
+    def model(self):
+        from services.common.camera import CameraModel
+
+        return CameraModel(self.fov_along_deg, self.fov_across_deg, self.visibility_m)
+
+
 class VehicleSpec(_Model):
     """Small attitude and heave perturbations (sinusoids) so that the data is not trivially level."""
 
@@ -95,6 +110,17 @@ class VehicleSpec(_Model):
     yaw_period_s: float = Field(17.0, gt=0, description="Yaw wobble period (s).")
     heave_amplitude_m: float = Field(0.05, ge=0, description="Altitude oscillation amplitude (m).")
     heave_period_s: float = Field(13.0, gt=0, description="Altitude oscillation period (s).")
+    # the limits the simulated vehicle flies mission commands within (sim/guidance.py); its speed and turn
+    # rate are the survey's (trajectory.speed_mps, trajectory.yaw_rate_deg_s)
+    climb_rate_mps: float = Field(0.3, gt=0, le=5, description="Fastest climb (m/s).")
+    dive_rate_mps: float = Field(0.3, gt=0, le=5, description="Fastest dive (m/s).")
+    min_altitude_m: float = Field(1.0, gt=0, description="Lowest altitude it flies at, whatever asked (m).")
+    inspect_speed_mps: float = Field(
+        0.5, gt=0, le=10, description="Speed of an inspection pattern (m/s): slower, its turns are tighter."
+    )
+    camera: CameraSpec = Field(
+        default_factory=lambda: CameraSpec(), description="The downward camera of the optical inspection."
+    )
 
 
 class RippleSpec(_Model):

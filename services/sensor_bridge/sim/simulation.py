@@ -42,6 +42,7 @@ import numpy as np
 from services.common.geodesy import GeoOrigin
 
 from .events import EVENT_ORDER, Event, SonarPing, TruePose
+from .guidance import FlyCommand, Guidance
 from .imaging import SonarImager
 from .loading import check_scenario, load_scenario
 from .navsensors import (
@@ -113,7 +114,20 @@ class Simulation:
         )
         self.imager = SonarImager(self.true_profile, self.scene, self.realism.imaging, self.errors)
         self.start_ns = scenario.start_ns
-        nav = scenario.navigation
+        self.origin = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg)
+        """WGS 84 of the NED (0, 0) (the scenario's ``origin``): where the position fixes are placed."""
+        self.guidance = Guidance(self.trajectory, scenario.vehicle.camera.model())
+        """The vehicle flying mission commands (:meth:`fly`); without any it flies the survey."""
+        self.flown: list[tuple[float, FlyCommand]] = []
+        """The commands flown, with the time (s after start) each took effect."""
+        self._plan_version = 0
+        self._simulate_sensors()
+
+    def _simulate_sensors(self) -> None:
+        """The navigation sensors over the whole mission, on the trajectory as it stands. Their noise is
+        drawn per sample from their own streams, whatever the vehicle flies, so a replan from a time on
+        leaves every sample measured before it as it was."""
+        nav = self.scenario.navigation
         # the sensors' errors (navsensors.py): biases, scale, outliers, clock offsets and latency
         knobs, errs, end = self.realism.navigation, self.errors, self.duration_s
         self.dvl: DvlSeries = simulate_dvl(
@@ -128,12 +142,25 @@ class Simulation:
         self.depth: DepthSeries = simulate_depth(
             nav.depth, self.trajectory, end, self._rng(STREAM_DEPTH), knobs, errs
         )
-        self.origin = GeoOrigin(scenario.origin.lat_deg, scenario.origin.lon_deg)
-        """WGS 84 of the NED (0, 0) (the scenario's ``origin``): where the position fixes are placed."""
         self.position_fixes: PositionFixSeries = simulate_position_fixes(
             nav.gnss, nav.usbl, self.origin, self.trajectory, end, self._rng(STREAM_POSITION), knobs
         )
         """GNSS at the surface and USBL fixes (empty unless the realism's ``position_fixes`` is on)."""
+
+    # -- the vehicle flying commands (closed loop, issue 19) ----------------------------------
+
+    def fly(self, t_s: float, command: FlyCommand) -> bool:
+        """The vehicle flies ``command`` from ``t_s`` (s after mission start) on (sim/guidance.py): the
+        trajectory after ``t_s`` and the navigation samples measured after it change, nothing before.
+        :meth:`events`, iterating, goes on from the last event it gave with the new plan; ``t_s`` must not
+        be before that event's delivery. Returns whether the vehicle flies it (a hold is not flown)."""
+        leg = self.guidance.fly(float(t_s), command)
+        if leg is None:
+            return False
+        self.flown.append((float(t_s), command))
+        self._simulate_sensors()
+        self._plan_version += 1
+        return True
 
     def _rng(self, *key: int) -> np.random.Generator:
         return np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=tuple(key)))
@@ -215,11 +242,25 @@ class Simulation:
 
     # -- the event stream ---------------------------------------------------------------------
 
-    def _sonar_events(self) -> Iterator[Event]:
-        for seq in range(self.n_pings):
+    def _sonar_events(self, first_seq: int = 0) -> Iterator[Event]:
+        for seq in range(first_seq, self.n_pings):
             ping = self.ping(seq)
             yield ping.true_pose
             yield ping
+
+    def _merged(self, after: tuple | None) -> Iterator[Event]:
+        first = 0
+        if after is not None:  # the pings not yet given (a ping's pose and image share its stamp)
+            first = int(np.searchsorted(self.ping_stamps_ns, after[0], side="left"))
+        streams = [
+            self._sonar_events(first),
+            self.attitude.events(self.start_ns),
+            self.dvl.events(self.start_ns),
+            self.depth.events(self.start_ns),
+            self.altimeter.events(self.start_ns),
+            self.position_fixes.events(self.start_ns),
+        ]
+        return heapq.merge(*streams, key=_event_key)
 
     def events(self) -> Iterator[Event]:
         """Every event of the mission in delivery order (ties: truth, attitude, DVL, depth, altimeter, fix,
@@ -227,17 +268,31 @@ class Simulation:
 
         A navigation sample comes when it is delivered (``delivered_ns``: measured + latency, on the
         sonar's clock) and carries its sensor's stamp (``stamp_ns``), so with realism a sample may come
-        after a ping stamped later than it; each sensor's samples stay in order.
+        after a ping stamped later than it; each sensor's samples stay in order. After :meth:`fly` the
+        stream goes on, from the event after the last one given, on the new plan.
         """
-        streams = [
-            self._sonar_events(),
-            self.attitude.events(self.start_ns),
-            self.dvl.events(self.start_ns),
-            self.depth.events(self.start_ns),
-            self.altimeter.events(self.start_ns),
-            self.position_fixes.events(self.start_ns),
-        ]
-        return heapq.merge(*streams, key=lambda e: (_delivery_ns(e), EVENT_ORDER[type(e)]))
+        last: tuple | None = None
+        while True:
+            version = self._plan_version
+            for e in self._merged(last):
+                key = _event_key(e)
+                if last is not None and key <= last:
+                    continue
+                last = key
+                yield e
+                if self._plan_version != version:
+                    break  # the vehicle flies a new plan from here on
+            else:
+                return
+
+    def last_time_s(self, event: Event) -> float:
+        """When ``event`` reached the vehicle's computer (s after mission start): the earliest a command
+        given after it can take effect."""
+        return self.time_s(_delivery_ns(event))
+
+
+def _event_key(e: Event) -> tuple:
+    return (_delivery_ns(e), EVENT_ORDER[type(e)], getattr(e, "seq", 0))
 
 
 def _delivery_ns(e: Event) -> int:

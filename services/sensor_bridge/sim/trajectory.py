@@ -130,8 +130,97 @@ def build_path(spec: TrajectorySpec, source: str | Path | None = None) -> list[P
     return segments
 
 
+@dataclass(frozen=True)
+class Leg:
+    """One stretch of flight from ``t0_s`` on: a horizontal path flown at ``speed_mps`` (the survey's when
+    None) from its arc length 0, and an altitude ramp from ``altitude0_m`` to ``altitude1_m`` at ``rate_mps`` (the climb or
+    dive rate), held after it. ``kind``: what the leg is for (survey, goto, inspect, resume). Where the leg
+    runs on along the survey path, ``survey_from_m`` is the leg's arc length where it joins the survey and
+    ``survey_s0_m`` the survey's own arc length there (None: the leg never joins the survey)."""
+
+    t0_s: float
+    segments: tuple[PathSegment, ...]
+    altitude0_m: float
+    altitude1_m: float
+    rate_mps: float = 1.0
+    kind: str = "survey"
+    survey_from_m: float = 0.0
+    survey_s0_m: float | None = 0.0
+    speed_mps: float | None = None  # None: the survey's
+
+    def altitude(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Commanded altitude (m) and its rate (m/s) at times ``t`` (s, ≥ ``t0_s``)."""
+        d = self.altitude1_m - self.altitude0_m
+        if d == 0.0:
+            return np.full(t.shape, self.altitude0_m), np.zeros(t.shape)
+        ramp = np.minimum(self.rate_mps * np.maximum(t - self.t0_s, 0.0), abs(d))
+        rate = np.where(ramp < abs(d), np.sign(d) * self.rate_mps, 0.0)
+        return self.altitude0_m + np.sign(d) * ramp, rate
+
+    def survey_s(self, u: float) -> float | None:
+        """The survey's arc length where the leg is at its own arc length ``u`` (None off the survey)."""
+        if self.survey_s0_m is None or u < self.survey_from_m:
+            return None
+        return self.survey_s0_m + u - self.survey_from_m
+
+
+def path_horizontal(
+    segments: tuple[PathSegment, ...] | list[PathSegment], s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Path position ``(n,2)``, heading ψ_p (rad, unwrapped), curvature dψ_p/ds (1/m) at arc length s.
+
+    Beyond the last segment the vehicle goes on along it (straight on after a line)."""
+    s = np.asarray(s, float)
+    s0 = np.array([seg.s0_m for seg in segments])
+    idx = np.clip(np.searchsorted(s0, s, side="right") - 1, 0, len(segments) - 1)
+    pos = np.empty(s.shape + (2,))
+    psi = np.empty(s.shape)
+    kappa = np.zeros(s.shape)
+    for k, seg in enumerate(segments):
+        m = idx == k
+        if not np.any(m):
+            continue
+        u = s[m] - seg.s0_m
+        if seg.kind == "line":
+            psi[m] = seg.heading0_rad
+            d = np.array([np.cos(seg.heading0_rad), np.sin(seg.heading0_rad)])
+            pos[m] = seg.start_ne + u[:, None] * d
+        else:
+            ps = seg.heading0_rad + seg.turn_sign * u / seg.radius_m
+            psi[m] = ps
+            kappa[m] = seg.turn_sign / seg.radius_m
+            pos[m] = seg.centre_ne + seg.turn_sign * seg.radius_m * np.stack([np.sin(ps), -np.cos(ps)], -1)
+    return pos, psi, kappa
+
+
+def path_from(
+    segments: tuple[PathSegment, ...] | list[PathSegment], s: float, s0_m: float = 0.0
+) -> list[PathSegment]:
+    """The part of a path from its arc length ``s`` on, as segments whose arc length starts at ``s0_m``."""
+    out: list[PathSegment] = []
+    for k, seg in enumerate(segments):
+        last = k == len(segments) - 1
+        end = seg.s0_m + seg.length_m
+        if end <= s and not last:
+            continue
+        cut = max(s - seg.s0_m, 0.0)
+        pos, psi, _ = path_horizontal([seg], np.array([seg.s0_m + cut]))
+        start = s0_m + max(seg.s0_m - s, 0.0)
+        out.append(
+            PathSegment(
+                seg.kind, start, max(seg.length_m - cut, 0.0), pos[0], float(psi[0]),
+                seg.centre_ne, seg.radius_m, seg.turn_sign,
+            )
+        )  # fmt: skip
+    return out
+
+
 class Trajectory:
-    """The analytic true trajectory of a scenario (see the module docstring)."""
+    """The analytic true trajectory of a scenario (see the module docstring).
+
+    It is flown as :class:`Leg` s: the survey path first; :meth:`replan` (the simulated vehicle following
+    a command, sim/guidance.py) starts a new one from a time on, leaving everything before it as it was.
+    """
 
     def __init__(
         self,
@@ -145,7 +234,7 @@ class Trajectory:
         self.vehicle = vehicle
         self.seafloor = seafloor
         self.segments = build_path(spec, source)
-        self._s0 = np.array([seg.s0_m for seg in self.segments])
+        self.legs: list[Leg] = [Leg(0.0, tuple(self.segments), spec.altitude_m, spec.altitude_m)]
         if duration_s is not None:
             t = np.linspace(0.0, duration_s, max(2, int(duration_s * 4) + 1))
             z = self.state(t).position_ned[:, 2]
@@ -165,37 +254,51 @@ class Trajectory:
         return last.s0_m + last.length_m
 
     def horizontal(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Path position ``(n,2)``, heading ψ_p (rad, unwrapped), curvature dψ_p/ds (1/m) at arc length s."""
-        s = np.asarray(s, float)
-        idx = np.clip(np.searchsorted(self._s0, s, side="right") - 1, 0, len(self.segments) - 1)
-        pos = np.empty(s.shape + (2,))
-        psi = np.empty(s.shape)
-        kappa = np.zeros(s.shape)
-        for k, seg in enumerate(self.segments):
-            m = idx == k
-            if not np.any(m):
-                continue
-            u = s[m] - seg.s0_m
-            if seg.kind == "line":
-                psi[m] = seg.heading0_rad
-                d = np.array([np.cos(seg.heading0_rad), np.sin(seg.heading0_rad)])
-                pos[m] = seg.start_ne + u[:, None] * d
-            else:
-                ps = seg.heading0_rad + seg.turn_sign * u / seg.radius_m
-                psi[m] = ps
-                kappa[m] = seg.turn_sign / seg.radius_m
-                pos[m] = seg.centre_ne + seg.turn_sign * seg.radius_m * np.stack(
-                    [np.sin(ps), -np.cos(ps)], -1
-                )
-        return pos, psi, kappa
+        """Survey path position ``(n,2)``, heading ψ_p (rad, unwrapped), curvature dψ_p/ds (1/m) at arc
+        length s."""
+        return path_horizontal(self.segments, s)
+
+    def leg_at(self, t_s: float) -> Leg:
+        """The leg flown at time ``t_s``."""
+        return self.legs[max(int(np.searchsorted([g.t0_s for g in self.legs], t_s, side="right")) - 1, 0)]
+
+    def replan(self, leg: Leg) -> None:
+        """Fly ``leg`` from its ``t0_s`` on: the legs after that time are dropped, those before kept."""
+        self.legs = [g for g in self.legs if g.t0_s < leg.t0_s] + [leg]
+
+    def path_pose(self, t_s: float) -> tuple[np.ndarray, float, float, float]:
+        """Where the guidance stands at ``t_s``: path position ``(2,)`` [n, e], path heading (rad), commanded
+        altitude (m, without heave) and its rate (m/s)."""
+        leg = self.leg_at(t_s)
+        pos, psi, _ = path_horizontal(leg.segments, np.array([self.leg_speed(leg) * (t_s - leg.t0_s)]))
+        alt, rate = leg.altitude(np.array([t_s]))
+        return pos[0], float(psi[0]), float(alt[0]), float(rate[0])
+
+    def survey_s(self, t_s: float) -> float | None:
+        """The survey path's arc length the vehicle is at, at ``t_s`` (None while off the survey)."""
+        leg = self.leg_at(t_s)
+        return leg.survey_s(self.leg_speed(leg) * (t_s - leg.t0_s))
+
+    def leg_speed(self, leg: Leg) -> float:
+        """The speed a leg is flown at (m/s)."""
+        return self.spec.speed_mps if leg.speed_mps is None else leg.speed_mps
 
     def state(self, t_s) -> TrajectoryState:
         """The true state at times ``t_s`` (s since mission start; array or scalar → arrays of shape (n,))."""
         t = np.atleast_1d(np.asarray(t_s, float))
-        v = self.spec.speed_mps
         veh = self.vehicle
-        pos_ne, psi_p, kappa = self.horizontal(v * t)
-        vel_ne = v * np.stack([np.cos(psi_p), np.sin(psi_p)], axis=-1)
+        pos_ne = np.empty(t.shape + (2,))
+        v = np.empty(t.shape)
+        psi_p, kappa, altitude_cmd, altitude_rate = (np.empty(t.shape) for _ in range(4))
+        starts = np.array([g.t0_s for g in self.legs])
+        which = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(self.legs) - 1)
+        for k, leg in enumerate(self.legs):
+            m = which == k
+            if np.any(m):
+                v[m] = self.leg_speed(leg)
+                pos_ne[m], psi_p[m], kappa[m] = path_horizontal(leg.segments, v[m] * (t[m] - leg.t0_s))
+                altitude_cmd[m], altitude_rate[m] = leg.altitude(t[m])
+        vel_ne = v[:, None] * np.stack([np.cos(psi_p), np.sin(psi_p)], axis=-1)
 
         def sinus(amp, period, phase):
             w = 2.0 * np.pi / period
@@ -207,11 +310,11 @@ class Trajectory:
         heave, heave_rate = sinus(veh.heave_amplitude_m, veh.heave_period_s, HEAVE_PHASE)
         yaw_u = psi_p + dyaw
         yaw_rate = kappa * v + dyaw_rate
-        altitude = self.spec.altitude_m + heave
+        altitude = altitude_cmd + heave
         gn, ge = self.seafloor.slope_north, self.seafloor.slope_east
         floor = self.seafloor
         z = floor.plane_depth_at(pos_ne[:, 0], pos_ne[:, 1]) - altitude  # altitude keeping follows the plane
-        zdot = gn * vel_ne[:, 0] + ge * vel_ne[:, 1] - heave_rate
+        zdot = gn * vel_ne[:, 0] + ge * vel_ne[:, 1] - heave_rate - altitude_rate
         true_altitude = altitude  # above the relief: the plane's altitude less the relief's height under it
         if floor.has_relief:
             true_altitude = altitude - floor.relief_at(pos_ne[:, 0], pos_ne[:, 1])[0]
