@@ -135,8 +135,9 @@ class Leg:
     """One stretch of flight from ``t0_s`` on: a horizontal path flown at ``speed_mps`` (the survey's when
     None) from its arc length 0, and an altitude ramp from ``altitude0_m`` to ``altitude1_m`` at
     ``rate_mps`` (the climb or dive rate), held after it. ``kind``: what the leg is for (survey, goto,
-    inspect, resume). Where the leg runs on along the survey path, ``survey_from_m`` is the leg's arc length where it joins the survey and
-    ``survey_s0_m`` the survey's own arc length there (None: the leg never joins the survey)."""
+    inspect, resume). Where the leg runs on along the survey path, ``survey_from_m`` is the leg's arc
+    length where it joins the survey and ``survey_s0_m`` the survey's own arc length there (None: the
+    leg never joins the survey)."""
 
     t0_s: float
     segments: tuple[PathSegment, ...]
