@@ -57,7 +57,9 @@ class DemoOptions:
     replay: str | Path | None = None
     realism: str | None = None  # ideal | realistic | harsh; None: the scenario's own (default realistic)
     closed_loop: bool = False  # the simulated vehicle flies the trigger's commands (issue 19)
-    frames: int | None = None  # pings to simulate; None: the scenario's (closed loop: CLOSED_LOOP_FRAMES)
+    frames: int | None = None  # pings to simulate; None: the scenario's (closed loop: closed_loop_frames)
+    # called with the run's BusWatch every 0.1 s (its ``session`` publishes: a test acting as the operator)
+    on_tick: Any = None
 
 
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
@@ -147,6 +149,7 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         record=opts.record,
         record_meta=meta,
         pace_also={"detection_trigger": ""} if opts.closed_loop else None,
+        on_tick=opts.on_tick,
     )
     rec, launcher, consumers, completed = run.watch, run.launcher, run.consumers, run.completed
     keys = rec.keys

@@ -132,6 +132,7 @@ class BusWatch:
         self.health: dict[str, Health] = {}
         self.alive: set[str] = set()
         self.rejected = 0
+        self.session: Any = None  # the run's client session, once it is open
 
     def on_nav(self, sample: zenoh.Sample) -> None:
         try:
@@ -346,6 +347,7 @@ def run_lockstep(
     started = time.monotonic()
     launcher.start_router()
     session = open_session(ZenohSettings(mode="client", connect=[endpoint]))
+    watch.session = session  # an on_tick callback may publish (a test acting as the operator)
     completed, stopped, published = False, None, 0
     recorder = None
     try:

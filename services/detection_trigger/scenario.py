@@ -24,8 +24,8 @@ reason) and the mission commands the vehicle controller needs, the values of
   machine goes to RETURN (reason ``inspected``). A vehicle that passed the area and is
   ``reinspect_distance_m`` beyond it short of the target is sent over it again (``inspect``), up to
   ``max_inspect_passes`` (then ``inspect_incomplete``); after ``inspect_timeout_s``, ``inspect_timeout``.
-  A revision that moves the object or widens its footprint by more than ``waypoint_update_m`` during
-  the inspection asks for the pattern again over the new area;
+  The area is the trigger's as it stood on arrival: a revision during the inspection (the map of a
+  vehicle circling low over it) changes neither the area nor the pattern;
   ``inspect_until: duration``: RETURN after ``inspect_duration_s`` (reason ``inspected``);
 * APPROACH past its timeout: RETURN (reason ``timeout``);
 * entering RETURN: ``resume_survey`` at ``survey_altitude_m`` towards the point where the survey was left
@@ -99,7 +99,7 @@ class ScenarioConfig(BaseModel):
 
     inspection_altitude_m: float = Field(1.5, gt=0, description="Altitude for the camera inspection (m).")
     inspection_clearance_m: float = Field(
-        0.75,
+        1.0,
         gt=0,
         description="Over a tall object the inspection flies at least this far above its top, taken at the "
         "trigger's height + 2σ (m): the altitude is max(inspection_altitude_m, that).",
@@ -123,6 +123,12 @@ class ScenarioConfig(BaseModel):
     )
     coverage_target: float = Field(
         0.95, gt=0, le=1, description="Fraction of the footprint the camera must image ('coverage')."
+    )
+    coverage_margin_m: float = Field(
+        0.3,
+        ge=0,
+        description="'coverage': the footprint to image is the trigger's box grown by this (and 2σ of its "
+        "position) each side (m): the sonar has mapped the object's lit side, not yet all of it.",
     )
     reinspect_distance_m: float = Field(
         15.0,
@@ -332,7 +338,7 @@ class ScenarioMachine:
             return out
         old = self._triggers[tid]
         self._triggers[tid] = event
-        if tid == self.active_trigger_id:
+        if tid == self.active_trigger_id and self.state == "APPROACH":
             self._footprint(event)  # a closer look: the coverage is of the object as now estimated
         if tid == self.active_trigger_id and self.state == "APPROACH":
             moved = _horizontal_distance(old.position_ned, event.position_ned)
@@ -341,20 +347,7 @@ class ScenarioMachine:
                 elapsed = (int(now_ns) - self._entered_ns) * 1e-9
                 remaining = max(self.config.approach_timeout_s - elapsed, 1e-3)
                 out.commands.append(self._goto(now_ns, tid, remaining))
-        elif tid == self.active_trigger_id and self.state == "INSPECT":
-            # a closer look moved or widened the area: the pattern is flown again over the new one
-            moved = _horizontal_distance(old.position_ned, event.position_ned)
-            grown = float(np.max(np.asarray(event.footprint_m) - np.asarray(old.footprint_m)))
-            if max(moved, grown) > self.config.waypoint_update_m and self.config.inspect_until == "coverage":
-                self._waypoint = self._waypoint_over(event)
-                elapsed = (int(now_ns) - self._entered_ns) * 1e-9
-                out.commands.append(
-                    MissionCommandOut(
-                        int(now_ns), "inspect", tid, self._waypoint.copy(), self._altitude(),
-                        max(self.config.inspect_timeout_s - elapsed, 1e-3), extent_ne=self._extent(),
-                        object_height_m=self._object_height(),
-                    )
-                )  # fmt: skip
+
         return out
 
     def step(
@@ -596,8 +589,13 @@ class ScenarioMachine:
 
     def _footprint(self, ev: TriggerEvent) -> None:
         """The active trigger's footprint as points (at most ~4000, at least 5 cm apart) to be imaged,
-        its top ``height_m`` above the floor; the poses seen so far are looked at again."""
-        box = np.asarray(ev.bbox_ne, float)
+        its top ``height_m`` above the floor; the poses seen so far are looked at again. The footprint is
+        the trigger's box grown each side by ``coverage_margin_m`` and twice its position σ: the sonar
+        maps an object's lit side first (its far side is in its shadow), and covering the box where the
+        map put it would leave out what the position error moved out of it."""
+        sigma = ev.position_sigma_m if math.isfinite(ev.position_sigma_m) else 0.0
+        grow = self.config.coverage_margin_m + 2.0 * sigma
+        box = np.asarray(ev.bbox_ne, float) + np.array([-grow, grow, -grow, grow])
         area = max((box[1] - box[0]) * (box[3] - box[2]), 0.0)
         self._points = footprint_points(box, max(0.05, math.sqrt(area / 4000.0)))
         self._point_height = float(ev.height_m) if math.isfinite(ev.height_m) else 0.0

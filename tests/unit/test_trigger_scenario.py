@@ -47,6 +47,7 @@ CFG = ScenarioConfig(
     approach_timeout_s=60,
     arrival_radius_m=1.0,
     inspect_until="duration",
+    inspection_clearance_m=0.75,
     inspect_duration_s=10,
     return_radius_m=2.0,
     return_timeout_s=90,
@@ -242,7 +243,9 @@ def _pass(m, t0_s, north0, north1, east=0.3, altitude=1.5, yaw=0.0, rate_hz=10.0
 
 
 def test_coverage_ends_the_inspection_once_the_camera_imaged_the_footprint():
-    cfg = CFG.model_copy(update={"inspect_until": "coverage", "coverage_target": 0.95})
+    cfg = CFG.model_copy(
+        update={"inspect_until": "coverage", "coverage_target": 0.95, "coverage_margin_m": 0.0}
+    )
     m = ScenarioMachine(cfg)
     m.step(0, np.array([0.0, 0.3, 15.0]), 3.0)
     m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S)
@@ -251,7 +254,8 @@ def test_coverage_ends_the_inspection_once_the_camera_imaged_the_footprint():
     cmds = [c for o in outs for c in o.commands]
     assert [(t.state, t.reason) for t in trans] == [("INSPECT", "arrived"), ("RETURN", "inspected")]
     assert cmds[0].command == "inspect" and np.allclose(cmds[0].extent_ne, [1.0, 1.0])
-    # the camera's swath at 1.5 - 0.5 m above the top is 1.15 m: 1 m wide box, track over its centre
+    # the camera's swath at 1.5 - 0.5 m above the top is 1.15 m: the box, 1 m + 2 x 2σ (0.1 m) wide, is
+    # covered by a track over its centre
     assert m.coverage_of["trg-0001"] >= 0.95
     # it returned when the box's far edge came into the footprint, not at the end of the pass
     assert trans[1].stamp_ns < (1.0 + 12.5 / 1.0) * S
@@ -297,3 +301,17 @@ def test_back_on_the_survey_line_ahead_of_where_it_was_left():
         assert not m.step(4 * S, np.array([*pos, 15.0]), 3.0, yaw_rad=yaw).transitions
     out = m.step(5 * S, np.array([25.0, 1.5, 15.0]), 3.0, yaw_rad=0.2)
     assert [(t.state, t.reason) for t in out.transitions] == [("SEARCH", "resumed")]
+
+
+def test_the_area_to_cover_is_grown_by_the_margin_and_two_sigma():
+    cfg = CFG.model_copy(update={"inspect_until": "coverage", "coverage_margin_m": 0.5})
+    m = ScenarioMachine(cfg)
+    m.step(0, np.array([0.0, 0.3, 15.0]), 3.0)
+    m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S)
+    # 1 m box + 2 x (0.5 + 0.1): 2.2 m wide, wider than the 1.15 m swath; one pass covers about half
+    outs, _ = _pass(m, 1.0, 0.0, 20.0)
+    assert m.state == "INSPECT" and 0.4 < m.coverage_of["trg-0001"] < 0.6
+    # two more passes 0.7 m either side cover it
+    outs2, t = _pass(m, 21.0, 20.0, 0.0, east=1.0, yaw=np.pi)
+    outs3, _ = _pass(m, t, 0.0, 20.0, east=-0.4)
+    assert [x.reason for o in outs2 + outs3 for x in o.transitions] == ["inspected"]

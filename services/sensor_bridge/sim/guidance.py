@@ -5,18 +5,18 @@ on, starting where the vehicle is (position, path heading and commanded altitude
 flown within the vehicle's limits:
 
 * speed: the survey's (``trajectory.speed_mps``), and ``vehicle.inspect_speed_mps`` over an inspection
-  pattern; constant over a leg (the change between legs is a step: the vehicle's acceleration, a second
-  or two in reality, is left out);
+  pattern (turning at ``vehicle.inspect_yaw_rate_deg_s`` there); constant over a leg (the change
+  between legs is a step: the vehicle's acceleration, a second or two in reality, is left out);
 * turn rate: the survey's ``trajectory.yaw_rate_deg_s``, so every turn is an arc of radius
   ``R = v / ψ̇``;
 * climb and dive rates (``vehicle.climb_rate_mps``, ``vehicle.dive_rate_mps``): the altitude ramps to the
   commanded one and holds it;
 * minimum altitude (``vehicle.min_altitude_m``): a command below it is flown at it.
 
-Paths between poses are Dubins' shortest curves of the CSC family (arc, line, arc; Dubins 1957): of
-LSL, RSR, LSR and RSL the shortest that exists (LSL and RSR always do). They are a car's paths with a
-bounded turn rate, which is what an AUV at cruise speed flies; the CCC family, shorter only between
-poses closer than 4R, is left out.
+Paths between poses are Dubins' shortest curves (Dubins 1957): of LSL, RSR, LSR, RSL (arc, line, arc)
+and LRL, RLR (three arcs, between poses whose end circles are closer than 4R) the shortest that exists
+(LSL and RSR always do). They are a car's paths with a bounded turn rate, which is what an AUV at
+cruise speed flies.
 
 The commands (``schemas.trigger.MissionCommand``):
 
@@ -90,16 +90,30 @@ def path_length(path: list[PathSegment]) -> float:
     return path[-1].s0_m + path[-1].length_m if path else 0.0
 
 
+def _right_to_heading(r: np.ndarray) -> float:
+    """The heading whose starboard unit vector is ``r``."""
+    return math.atan2(-float(r[0]), float(r[1]))
+
+
 def dubins_path(
     p0: np.ndarray, psi0: float, p1: np.ndarray, psi1: float, radius: float, s0: float = 0.0
 ) -> list[PathSegment]:
-    """The shortest CSC path (arc, line, arc) from pose (p0, ψ0) to (p1, ψ1) at turn radius ``radius``.
+    """The shortest Dubins path from pose (p0, ψ0) to (p1, ψ1) at turn radius ``radius``: of the CSC
+    family (arc, line, arc: LSL, RSR, LSR, RSL) and the CCC family (three arcs: LRL, RLR, between poses
+    whose end circles are closer than 4R, such as the U-turn onto a line nearer than 2R).
 
     Positions [north, east] (m), headings from north (rad). The segments' arc length starts at ``s0``.
     Returns at least one segment (a zero-length line when the poses coincide).
     """
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
-    best: tuple[float, list] | None = None
+    best: tuple[float, list[PathSegment]] | None = None
+
+    def consider(path: list[PathSegment]) -> None:
+        nonlocal best
+        total = path_length(path) - s0 if path else 0.0
+        if best is None or total < best[0] - 1e-12:
+            best = (total, path)
+
     for a in (1.0, -1.0):
         for b in (1.0, -1.0):
             c0 = p0 + a * radius * _right(psi0)
@@ -113,20 +127,28 @@ def dubins_path(
                     continue
                 length = math.sqrt(dist * dist - 4.0 * radius * radius)
                 theta = _heading(d) + math.atan2(2.0 * a * radius, length)
-            t1, t2 = _turn(psi0, theta, a), _turn(theta, psi1, b)
-            total = radius * (t1 + t2) + length
-            if best is None or total < best[0] - 1e-12:
-                best = (total, [a, b, theta, t1, t2, length, c0, c1])
+            path: list[PathSegment] = []
+            s = _append(path, _arc(s0, p0, psi0, a, radius, _turn(psi0, theta, a)))
+            s = _append(path, _line(s, c0 - a * radius * _right(theta), theta, length))
+            _append(path, _arc(s, c1 - b * radius * _right(theta), theta, b, radius, _turn(theta, psi1, b)))
+            consider(path)
+            if a == b and 1e-9 < dist <= 4.0 * radius:  # CCC: a middle circle turning the other way
+                h = math.sqrt(max(4.0 * radius * radius - 0.25 * dist * dist, 0.0))
+                perp = np.array([-d[1], d[0]]) / dist
+                for side in (1.0, -1.0):
+                    c2 = 0.5 * (c0 + c1) + side * h * perp
+                    q1, q2 = 0.5 * (c0 + c2), 0.5 * (c2 + c1)
+                    h1 = _right_to_heading(a * (c0 - c2) / (2.0 * radius))
+                    h2 = _right_to_heading(a * (c1 - c2) / (2.0 * radius))
+                    path = []
+                    s = _append(path, _arc(s0, p0, psi0, a, radius, _turn(psi0, h1, a)))
+                    s = _append(path, _arc(s, q1, h1, -a, radius, _turn(h1, h2, -a)))
+                    _append(path, _arc(s, q2, h2, a, radius, _turn(h2, psi1, a)))
+                    consider(path)
     assert best is not None  # LSL and RSR always exist
-    a, b, theta, t1, t2, length, c0, c1 = best[1]
-    path: list[PathSegment] = []
-    s = _append(path, _arc(s0, p0, psi0, a, radius, t1))
-    q0 = c0 - a * radius * _right(theta)  # where the line leaves the first circle
-    s = _append(path, _line(s, q0, theta, length))
-    q1 = c1 - b * radius * _right(theta)
-    _append(path, _arc(s, q1, theta, b, radius, t2))
+    path = best[1]
     if not path:
-        path.append(_line(s0, p0, psi0, 0.0))
+        path = [_line(s0, p0, psi0, 0.0)]
     return path
 
 
@@ -254,7 +276,8 @@ class Guidance:
     @property
     def inspect_radius_m(self) -> float:
         """Turn radius at the inspection speed (m)."""
-        return self.trajectory.vehicle.inspect_speed_mps / math.radians(self.trajectory.spec.yaw_rate_deg_s)
+        veh = self.trajectory.vehicle
+        return veh.inspect_speed_mps / math.radians(veh.inspect_yaw_rate_deg_s)
 
     def _altitude_leg(
         self, t_s: float, kind: str, path: list[PathSegment], altitude: float | None, **kw
@@ -288,7 +311,8 @@ class Guidance:
                 cmd.altitude_m,
                 cmd.object_height_m or 0.0,
             )
-            leg = self._altitude_leg(t_s, "inspect", path, cmd.altitude_m, survey_s0_m=None)
+            speed = traj.vehicle.inspect_speed_mps
+            leg = self._altitude_leg(t_s, "inspect", path, cmd.altitude_m, survey_s0_m=None, speed_mps=speed)
         elif cmd.kind == "resume_survey":
             if on_survey is not None and self.survey_left_s is None:
                 return None  # on the survey already

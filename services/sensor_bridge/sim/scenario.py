@@ -118,6 +118,9 @@ class VehicleSpec(_Model):
     inspect_speed_mps: float = Field(
         0.5, gt=0, le=10, description="Speed of an inspection pattern (m/s): slower, its turns are tighter."
     )
+    inspect_yaw_rate_deg_s: float = Field(
+        20.0, gt=0, le=90, description="Yaw rate in an inspection pattern's turns (deg/s; slower, tighter)."
+    )
     camera: CameraSpec = Field(
         default_factory=lambda: CameraSpec(), description="The downward camera of the optical inspection."
     )
