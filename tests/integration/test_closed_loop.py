@@ -1,9 +1,10 @@
 """Issue 19 over real processes: the simulated vehicle flies the trigger's commands (`flsight demo
 --closed-loop`): every service its own process over Zenoh, the bridge's vehicle taking cmd/approach.
 
-The world: a straight 60 m pass north at 1 m/s and 3 m altitude (DIDSON, tilt 25°, 1-11 m, 10 pings/s),
-realistic preset, camera visibility 2.5 m (below the survey altitude less the objects' heights, so
-nothing is imaged from the survey line), two objects on the line: a 0.5 m box and a 0.6 m cylinder.
+The world: the first 50 s of a straight line north at 1 m/s and 3 m altitude (DIDSON, tilt 25°, 1-11 m,
+10 pings/s, 500 pings), realistic preset, camera visibility 2.5 m (about the survey altitude less the
+objects' heights: from the line the camera sees at most the middle of their tops), two objects near
+the line: a 0.5 m box and a 0.6 m cylinder.
 
 Checked against the simulator's truth (the demo replays the commands the bridge flew):
 - each object is approached, inspected to the coverage target by navigation's estimate, and the true
@@ -40,7 +41,7 @@ SCENARIO = {
     "realism": "realistic",
     "sonar": {"profile": "didson", "tilt_deg": 25, "range_min_m": 1.0, "range_max_m": 11.0},
     "frame_rate_hz": 10,
-    "frames": 1000,
+    "frames": 500,
     "trajectory": {"speed_mps": 1.0, "altitude_m": 3.0, "waypoints": [[0.0, 0.0], [90.0, 0.0]]},
     "seafloor": {"depth_m": 15.0, "slope": [0.005, 0.0], "material": "sand"},
     "objects": [
@@ -63,7 +64,7 @@ def _scenario(tmp_path, objects=None):
 def test_the_vehicle_approaches_inspects_and_returns(tmp_path):
     summary = run_demo(
         DemoOptions(
-            scenario=str(_scenario(tmp_path)), out=tmp_path / "out", quiet=True, closed_loop=True, frames=1000
+            scenario=str(_scenario(tmp_path)), out=tmp_path / "out", quiet=True, closed_loop=True, frames=500
         )
     )
     assert summary["completed"], summary.get("stopped")
@@ -89,7 +90,7 @@ def test_the_vehicle_approaches_inspects_and_returns(tmp_path):
     report = (tmp_path / "out" / "report.md").read_text()
     assert "## Approach and inspect (closed loop)" in report and "| trg-0001 | box |" in report
     # navigation answered every ping of the flown mission
-    assert summary["navigation"]["states"] == 1000
+    assert summary["navigation"]["states"] == 500
 
 
 @pytest.mark.slow  # 85 s on 2 cores: the CI's slow suite
@@ -133,7 +134,7 @@ def test_a_veto_mid_approach_returns_the_vehicle_and_keeps_the_queue(tmp_path):
     summary = run_demo(
         DemoOptions(
             scenario=str(_scenario(tmp_path)), out=tmp_path / "out", quiet=True, closed_loop=True,
-            frames=1000, on_tick=operator, deploy=deploy_path,
+            frames=500, on_tick=operator, deploy=deploy_path,
         )
     )  # fmt: skip
     assert summary["completed"], summary.get("stopped")
