@@ -146,15 +146,10 @@ class BusWatch:
             self.nav[m.ping_seq] = m
 
     def on_trigger(self, sample: zenoh.Sample) -> None:
-        try:
-            m = decode(sample.payload.to_bytes(), InspectionTrigger, str(sample.key_expr))
-        except DecodeError:
-            self.rejected += 1
-            return
-        with self.lock:
-            self.triggers.append(m)
+        self.on_typed(sample, InspectionTrigger, self.triggers)
 
     def on_typed(self, sample: zenoh.Sample, cls: type, into: list) -> None:
+        """A message of ``cls`` kept in ``into`` (one that does not decode is counted in ``rejected``)."""
         try:
             m = decode(sample.payload.to_bytes(), cls, str(sample.key_expr))
         except DecodeError:

@@ -364,6 +364,18 @@ class Guidance:
         path: list[PathSegment] = []
         s = 0.0
         pose_p, pose_psi = np.asarray(p0, float), psi0
+
+        def fly_line(offset: float, sign: float) -> None:
+            """A Dubins path to the start of the line at ``offset`` (flown along ψ0 for sign +1, against
+            it for -1), then the line."""
+            nonlocal s, pose_p, pose_psi
+            psi = psi0 if sign > 0 else psi0 + math.pi
+            start = centre + offset * across_dir - sign * half_along * along_dir
+            for seg in dubins_path(pose_p, pose_psi, start, psi, R, s):
+                s = _append(path, seg)
+            s = _append(path, _line(s, start, psi, 2.0 * half_along))
+            pose_p, pose_psi = start + 2.0 * half_along * _dir(psi), psi
+
         first = min(range(n), key=lambda k: abs(offsets[k] - off0))
         sign = 1.0
         if along0 < half_along - 0.5 and abs(offsets[first] - off0) <= 0.25 * swath:
@@ -373,21 +385,11 @@ class Guidance:
             pose_p = pose_p + length * along_dir
         else:
             sign = -1.0 if along0 > 0.0 else 1.0  # past the middle: come back the other way
-            psi = psi0 if sign > 0 else psi0 + math.pi
-            start = centre + offsets[first] * across_dir - sign * half_along * along_dir
-            for seg in dubins_path(pose_p, pose_psi, start, psi, R, s):
-                s = _append(path, seg)
-            s = _append(path, _line(s, start, psi, 2.0 * half_along))
-            pose_p, pose_psi = start + 2.0 * half_along * _dir(psi), psi
+            fly_line(offsets[first], sign)
         rest = sorted((k for k in range(n) if k != first), key=lambda k: abs(offsets[k] - offsets[first]))
         for k in rest:
             sign = -sign
-            psi = psi0 if sign > 0 else psi0 + math.pi
-            start = centre + offsets[k] * across_dir - sign * half_along * along_dir
-            for seg in dubins_path(pose_p, pose_psi, start, psi, R, s):
-                s = _append(path, seg)
-            s = _append(path, _line(s, start, psi, 2.0 * half_along))
-            pose_p, pose_psi = start + 2.0 * half_along * _dir(psi), psi
+            fly_line(offsets[k], sign)
         if not path or path[-1].kind != "line":
             path.append(_line(s, pose_p, float(wrap_angle(pose_psi)), 0.0))
         return path
