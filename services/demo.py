@@ -680,7 +680,8 @@ def _inspection_lines(i: dict[str, Any]) -> list[str]:
     lines += [
         "",
         f"- inspections: {f(m['inspection_time_s'])} s, {f(m['inspection_distance_m'])} m flown; survey "
-        f"line not flown by the end: {f(m['survey_not_flown_m'])} m (completed: {m['survey_completed']})",
+        f"line not reached by the end: {f(m['survey_not_flown_m'])} m, skipped by rejoining ahead: "
+        f"{f(m.get('survey_skipped_m'))} m (completed: {m['survey_completed']})",
         f"- false inspections: {i['false_inspections']}; commands {m['commands']} "
         f"({m['commands_flown']} flown, {m['commands_late']} late)",
         f"- lowest altitude {f(m['min_altitude_m'], 2)} m (limit {m['min_altitude_limit_m']} m); least "

@@ -19,8 +19,10 @@ Per trigger served, from its transitions as published (``trigger/state``):
 * the return: the true distance from the vehicle to the survey path when the trigger said it was back.
 
 For the mission: the time between the first approach and the last return spent in inspections, the
-survey path not flown by the end (m of survey line), commands flown and late, the lowest true altitude
-and the least clearance over any object (altitude above its top while over its footprint).
+survey path not reached by the end against a vehicle that kept its line (m of survey line; sampled
+at 1 Hz) and the part of it skipped by rejoining the line ahead, commands flown and late, the lowest
+true altitude and the least clearance over any object (altitude above its top while over its
+footprint).
 """
 
 from __future__ import annotations
@@ -154,9 +156,8 @@ def inspection_results(sim: Any, rec: Any, out: Path, trigger_argv: list[str]) -
     # the mission: survey left unflown at the end, the lowest altitude, clearance over objects
     v = sim.trajectory.spec.speed_mps
     L = sim.trajectory.path_length_m
-    s_end = sim.trajectory.survey_s(end_s)
-    if s_end is None:
-        s_end = sim.guidance.survey_left_s or 0.0
+    on_survey = [sim.trajectory.survey_s(float(t)) for t in t_all[:: int(SAMPLE_HZ)]]
+    s_end = max((x for x in on_survey if x is not None), default=0.0)  # the farthest survey point reached
     lost = max(min(v * end_s, L) - min(s_end, L), 0.0)
     clearance = None
     for o in objects:
@@ -184,6 +185,7 @@ def inspection_results(sim: Any, rec: Any, out: Path, trigger_argv: list[str]) -
             "inspection_time_s": _r(inspect_s, 1),
             "inspection_distance_m": _r(inspect_s * v, 1),
             "survey_not_flown_m": _r(lost, 1),
+            "survey_skipped_m": _r(sim.guidance.survey_skipped_m, 1),
             "survey_completed": bool(s_end >= L),
             "commands": len(rec.commands),
             "commands_flown": sum(1 for r in flown if r["flown"]),

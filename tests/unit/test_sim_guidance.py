@@ -182,11 +182,22 @@ def test_resume_ahead_takes_the_survey_up_beyond_the_vehicle():
     pos, _, _, _ = traj.path_pose(35.0)
     join_t = leg.t0_s + leg.survey_from_m
     st = traj.state(np.array([join_t]))
-    # on the survey line (east 0) ahead of the point abreast of where it was, by 3 turn radii
+    # on the survey line (east 0) ahead of the point abreast of where it was, by 0.5 to 3 turn radii
     assert abs(st.position_ned[0, 1]) < 1e-6
-    assert st.position_ned[0, 0] == pytest.approx(round(pos[0] * 4) / 4 + 3 * g.radius_m, abs=0.3)
+    lead = st.position_ned[0, 0] - pos[0]
+    assert 0.5 * g.radius_m - 0.3 <= lead <= 3 * g.radius_m + 0.3
     assert g.survey_skipped_m == pytest.approx(st.position_ned[0, 0] - 20.0, abs=1e-6)
     # and far sooner than going back to where it left
     back = Guidance(_trajectory(yaw_amplitude_deg=0.0), rejoin="left")
     back.fly(20.0, FlyCommand("goto", (30.0, 3.0), 2.0))
     assert back.fly(35.0, FlyCommand("resume_survey", None, 4.0)).survey_from_m > leg.survey_from_m + 10
+
+
+def test_resume_ahead_of_a_vehicle_on_its_line_needs_no_loop():
+    traj = _trajectory(yaw_amplitude_deg=0.0)
+    g = Guidance(traj)
+    g.fly(20.0, FlyCommand("goto", (40.0, 0.1), 2.0))  # straight on over a target on the line
+    leg = g.fly(25.0, FlyCommand("resume_survey", None, 4.0))
+    # the join is half a turn radius ahead: the path there barely turns
+    assert leg.survey_s0_m == pytest.approx(25.0 + 0.5 * g.radius_m, abs=0.3)
+    assert sum(s.length_m / s.radius_m for s in leg.segments[:3] if s.kind == "arc") < 0.5

@@ -27,8 +27,9 @@ The commands (``schemas.trigger.MissionCommand``):
   inspection altitude less ``overlap`` (one line over an area narrower than the swath); the first line
   runs on from where the vehicle is, or (asked again after a pass) the vehicle turns back onto it;
 * ``resume_survey``: a Dubins path onto the survey, then the survey from there on: where the vehicle left
-  it, or (``rejoin: ahead``, the default) 3 turn radii beyond the point abreast of the vehicle when that
-  is past it, the survey between them left out (``survey_skipped_m``);
+  it, or (``rejoin: ahead``, the default) beyond the point abreast of the vehicle when that is past it,
+  by the least of 0.5, 1, 2 or 3 turn radii that needs no loop, the survey between them left out
+  (``survey_skipped_m``);
 * ``hold``: not flown (the vehicle has no hover); counted.
 
 The vehicle flies commands in its *true* position: the bridge converts a waypoint from the navigation
@@ -242,10 +243,11 @@ class Guidance:
     the inspection pattern that follows covers the rest)."""
     rejoin: str = "ahead"
     """Where the survey is taken up again: ``ahead`` (the survey point abreast of the vehicle, if past
-    where it left, plus 3 turn radii, on the survey line it left: what a mission planner does) or
-    ``left`` (exactly where it left)."""
+    where it left, plus the least of 0.5, 1, 2 or 3 turn radii that needs no loop, on the survey line
+    it left: what a mission planner does) or ``left`` (exactly where it left)."""
     survey_skipped_m: float = 0.0
     """Survey path left out by rejoining ahead (m)."""
+    _now_s: float = 0.0
 
     def join_point(self, pos: np.ndarray, s_left: float) -> float:
         """The survey arc length to rejoin at (see ``rejoin``): never past the end of the straight survey
@@ -265,7 +267,18 @@ class Guidance:
         abreast = float(s[int(np.argmin(np.hypot(*(ne - pos).T)))])
         if abreast <= s_left:
             return s_left
-        return float(min(abreast + 3.0 * self.radius_m, end))
+        # the nearest join ahead that needs no loop: its Dubins path turns no more than the heading
+        # difference and a quarter turn (3 turn radii always does)
+        R = self.radius_m
+        here, psi, _, _ = traj.path_pose(self._now_s)
+        for lead in (0.5 * R, R, 2.0 * R, 3.0 * R):
+            s_join = float(min(abreast + lead, end))
+            goal, goal_psi, _ = path_horizontal(traj.segments, np.array([s_join]))
+            path = dubins_path(here, psi, goal[0], float(goal_psi[0]), R)
+            turned = sum(g.length_m / g.radius_m for g in path if g.kind == "arc")
+            if turned <= abs(float(wrap_angle(goal_psi[0] - psi))) + 0.5 * math.pi:
+                return s_join
+        return float(min(abreast + 3.0 * R, end))
 
     @property
     def radius_m(self) -> float:
@@ -291,6 +304,7 @@ class Guidance:
     def fly(self, t_s: float, cmd: FlyCommand) -> Leg | None:
         """Apply ``cmd`` from ``t_s`` (s after mission start) on; returns the new leg (None: not flown)."""
         traj = self.trajectory
+        self._now_s = float(t_s)
         pos, psi, _, _ = traj.path_pose(t_s)
         on_survey = traj.survey_s(t_s)
         if cmd.kind == "hold" or (cmd.kind in ("goto", "inspect") and cmd.target_ne is None):
