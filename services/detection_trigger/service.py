@@ -259,9 +259,10 @@ class TriggerService(Service):
         try:
             with MapStore(path, dive=self.settings.dive_id) as store:
                 self._settle_grid(store.map_cell_size())
-                _, stamps, _ = store.scanlines("this")
-                points, heights, pings, _ = store.points("this")
-                sigmas = store.height_sigmas("this")
+                with store.snapshot():  # the mapper goes on writing: one state of the file
+                    _, stamps, _ = store.scanlines("this")
+                    points, heights, pings, _ = store.points("this")
+                    sigmas = store.height_sigmas("this")
         except StoreError as exc:  # not readable: the grid starts empty, as without a map_db_path
             self.note_error("map_unreadable", str(exc))
             return

@@ -562,9 +562,10 @@ def collect_map_export(store, dives: str = "all", cell_size_m: float | None = No
         wanted = [dives]
     parts = []
     for k, dive in enumerate(wanted):
-        p, h, seq, _ = store.points(dive)
-        hs = store.height_sigmas(dive)
-        line_seq, line_stamp, _ = store.scanlines(dive)
+        with store.snapshot():  # a mapper may be writing: one state of the file
+            p, h, seq, _ = store.points(dive)
+            hs = store.height_sigmas(dive)
+            line_seq, line_stamp, _ = store.scanlines(dive)
         order = np.argsort(line_seq)
         at = np.searchsorted(line_seq[order], seq)
         if seq.size and not np.array_equal(line_seq[order][np.clip(at, 0, max(0, order.size - 1))], seq):

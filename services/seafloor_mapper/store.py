@@ -58,7 +58,8 @@ import math
 import os
 import sqlite3
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -297,6 +298,19 @@ class MapStore:
         if self._db is None:
             raise StoreError(f"{self.path}: the store is closed")
         return self._db
+
+    @contextmanager
+    def snapshot(self) -> Iterator[MapStore]:
+        """Reads inside see one state of the file, whatever a mapper commits meanwhile (one WAL read
+        transaction): :meth:`points`, :meth:`height_sigmas` and :meth:`scanlines` read one after another
+        outside it could each see a different number of lines (a restarted trigger's rebuild did:
+        14,784 points against 15,936 σ)."""
+        db = self._conn()
+        db.execute("BEGIN")
+        try:
+            yield self
+        finally:
+            db.execute("COMMIT")
 
     def _meta(self, key: str) -> str | None:
         row = self._conn().execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
