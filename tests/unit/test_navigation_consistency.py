@@ -61,6 +61,7 @@ def test_horizontal_nees_inside_the_95_percent_band_on_the_realistic_survey():
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # 20 ten-minute dives: 113 s alone on 2 cores, past the 120 s default when shared
 def test_usbl_a_minute_keeps_the_final_error_within_half_a_percent_and_the_nees_in_band():
     r = consistency(range(1, 21), "survey-usbl-long", "realistic")
     _report(r)
