@@ -306,6 +306,9 @@ class MapStore:
         outside it could each see a different number of lines (a restarted trigger's rebuild did:
         14,784 points against 15,936 σ)."""
         db = self._conn()
+        if db.in_transaction:  # this store's own write transaction: its reads see one state already
+            yield self
+            return
         db.execute("BEGIN")
         try:
             yield self
