@@ -24,6 +24,7 @@ from .dive import check_dive_id, dive_id_from_env
 from .security import SecurityError, SecuritySettings, security_entries, tls_listen_endpoints
 
 __all__ = [
+    "check_seq_base",
     "ZenohSettings",
     "ServiceSettings",
     "load_settings",
@@ -320,3 +321,10 @@ def load_settings(
         return cls.model_validate(tree)
     except ValidationError as exc:
         raise ConfigError(format_validation_error(exc, source)) from None
+
+
+def check_seq_base(v: str | int) -> str | int:
+    """A publisher's ``seq_base`` setting: 'clock' or an int >= 0 (the bridges')."""
+    if v != "clock" and v < 0:
+        raise ValueError(f"must be 'clock' or an int >= 0, got {v}")
+    return v

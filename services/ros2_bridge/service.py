@@ -58,7 +58,7 @@ from schemas.codec import decode
 from schemas.errors import DecodeError
 from schemas.mapping import MapGrid
 
-from ..common.config import ServiceSettings
+from ..common.config import ServiceSettings, check_seq_base
 from ..common.service import Fifo, Ring, Service, TypedPublisher
 from ..interop.ros2 import (
     DVL,
@@ -144,9 +144,7 @@ class Ros2BridgeSettings(ServiceSettings):
     @field_validator("seq_base")
     @classmethod
     def _base(cls, v: str | int) -> str | int:
-        if v != "clock" and v < 0:
-            raise ValueError(f"must be 'clock' or an int >= 0, got {v}")
-        return v
+        return check_seq_base(v)
 
     @field_validator("namespace")
     @classmethod

@@ -38,7 +38,7 @@ from schemas.base import Message
 from schemas.errors import DecodeError
 from schemas.health import Health
 
-from ..common.config import ServiceSettings
+from ..common.config import ServiceSettings, check_seq_base
 from ..common.service import Fifo, Service, TypedPublisher
 from .readers.errors import ReaderError
 from .sources import FixedMountSource, open_source
@@ -164,9 +164,7 @@ class BridgeSettings(ServiceSettings):
     @field_validator("seq_base")
     @classmethod
     def _base(cls, v: str | int) -> str | int:
-        if v != "clock" and v < 0:
-            raise ValueError(f"must be 'clock' or an int >= 0, got {v}")
-        return v
+        return check_seq_base(v)
 
     @model_validator(mode="after")
     def _closed_loop(self) -> BridgeSettings:
