@@ -12,18 +12,18 @@ exit status 0 even when the floor is missed (a result, not a failure). Never use
 
     .venv/bin/python bench/bench_convert.py [--recording FILE] [--repeats 5]
 
-Results (2-core development VM shared by four engineers running test suites and demos, load 5-10
-throughout, 2026-12-21 06:35-06:47; the wave-basin demo recording: 4016 messages, 18.3 MB, 36.8 s of
-sonar pings, 37.3 s of attitude; output 30 MB, 5554 messages):
-    best of 7 at load 4.8-6.9: 0.98 s wall, 1.07 s CPU -> 38x real time, under the 50x floor;
-    best of 7 at load 5.7: 1.03 s wall (36x); at load 8-10: 1.38-1.62 s wall (23-27x), CPU 0.94-1.02 s;
-    the CLI in a fresh interpreter 2.3-3.8 s (imports of cv2, pydantic, foxglove and the codec).
-    Read + decode alone (the floor): 0.22-0.32 s wall, 0.15-0.20 s CPU (117-167x).
-    CPU per thread (time.thread_time, load ~6): main thread 0.57-0.65 s (decode 0.18-0.22, JSON 0.06
-    + 0.03 to log, polar images 0.05, track and detection scenes 0.08, the rest reading and dispatch),
-    fan worker 0.33-0.36 s (render, levels, PNG), the map Grid ~0.001 s. The main thread alone fits the
-    0.74 s a 50x floor allows; the wall times above are that plus the CPU this VM did not give: no
-    quiet minute came in the session to measure it unloaded.
+Results (2-core development VM, load 0.7-0.9, 2026-12-22 01:22-01:30; the wave-basin demo recording:
+3925 messages, 18.6 MB, 37.3 s of mission; output 31 MB, 5468 messages). This VM's speed wanders by
+half from minute to minute (the read + decode floor alone took 0.147-0.250 s), so a range is given:
+    before (the fan drawn on a worker thread, PNG level 1, cv2's threads): best of 5 1.141 s wall,
+    1.464 s CPU -> 33x, under the 50x floor;
+    after (the fan on the converting thread, PNG level 0 into the LZ4 chunks, cv2 on one thread):
+    best of 7 0.585-0.599 s wall (62-64x, PASS) in quiet minutes, 0.76-0.88 s (42-49x) in slow ones;
+    CPU equals wall (one thread). Read + decode alone: 0.147-0.25 s (149-253x).
+    What each change gave (best of 5-7 in one minute): the worker thread itself 1.12 -> 0.94 s (the GIL
+    went back and forth at every cv2 call), PNG level 0 0.94 -> 0.72 s (same 30 MB file: the chunks'
+    LZ4 compresses a stored PNG as well as zlib 1 does), cv2's remap threads 0.34 s of CPU for nothing.
+    The CLI in a fresh interpreter adds about 1.2 s of imports (cv2, pydantic, foxglove, the codec).
 """
 
 from __future__ import annotations

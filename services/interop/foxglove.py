@@ -47,11 +47,8 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import time
-from collections import deque
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -139,16 +136,22 @@ FRAME_SONAR = "sonar"
 FRAME_ENU = "world_enu"
 
 # Longer side of the fan PNG (px): 320 px show a 512-range frame at 1.6 rows per pixel (the polar
-# RawImage keeps every sample) for ~0.5 ms a ping (render 0.1 ms, PNG 0.4 ms; 400 px cost twice that):
-# cv2's PNG at zlib level 1, no row filter, RLE (the fan is half zeros), 10 % larger than its defaults and
-# 3x faster
+# RawImage keeps every sample) for ~0.2-0.5 ms a ping (render 0.1 ms, PNG 0.1-0.4 ms; 400 px cost twice
+# that). cv2's PNG with no row filter, RLE (the fan is half zeros); zlib level 1 for a live server (what
+# goes out is what the link carries), level 0 (stored) into an MCAP file, whose LZ4 chunks compress it
+# as well: the wave-basin recording converts to 30 MB either way, and level 1 costs 0.6 ms more a ping,
+# 0.22 s of its 0.94 s (bench/bench_convert.py)
 FAN_SIZE_PX = 320
-FAN_QUEUE = 64  # fan images in flight on the worker before the converter waits for one (3 MB of 512x96)
-_PNG_PARAMS = [
-    cv2.IMWRITE_PNG_COMPRESSION, 1,
-    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
-    cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
-]  # fmt: skip
+PNG_LEVEL_LIVE = 1
+PNG_LEVEL_FILE = 0
+
+
+def _png_params(level: int) -> list[int]:
+    return [
+        cv2.IMWRITE_PNG_COMPRESSION, int(level),
+        cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
+        cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
+    ]  # fmt: skip
 
 _IMAGE_ENCODING = {np.dtype("u1"): "mono8", np.dtype("<u2"): "mono16", np.dtype("<f4"): "32FC1"}
 _F32 = PackedElementFieldNumericType.Float32
@@ -215,6 +218,13 @@ def raw_image(frame: SonarFrame) -> RawImage:
     )
 
 
+# the value of each uint8 code: [0] as it is (log codes), [1] in dB (a linear amplitude, as display_levels)
+_LEVEL_VALUES = (
+    np.arange(256, dtype=np.float32),
+    20.0 * np.log10(np.maximum(np.arange(256, dtype=np.float32), 1e-6)),
+)
+
+
 def _u8_levels(frame: SonarFrame) -> np.ndarray:
     """The dashboard's display levels (services/topside/render.display_levels). For uint8 samples the
     same mapping as a 256-entry table: the percentiles from the histogram, the per-value formula applied
@@ -224,21 +234,16 @@ def _u8_levels(frame: SonarFrame) -> np.ndarray:
     img = np.asarray(frame.image)
     if img.dtype != np.uint8:
         return display_levels(frame)
-    hist = np.bincount(img.ravel(), minlength=256)
-    cum = np.cumsum(hist)
+    hist = cv2.calcHist([img], [0], None, [256], [0, 256])  # float32 counts, exact below 2^24 samples
+    cum = np.cumsum(hist.ravel().astype(np.int64))
     n = int(cum[-1])
-    values = np.arange(256, dtype=np.float32)
-    if frame.scale == "linear":
-        values = 20.0 * np.log10(np.maximum(values, 1e-6))
-
-    def pct(p: float) -> float:  # numpy's default ('linear') percentile of the sorted samples
-        pos = p / 100.0 * (n - 1)
-        k = math.floor(pos)
-        a = values[int(np.searchsorted(cum, k, side="right"))]
-        b = values[int(np.searchsorted(cum, min(k + 1, n - 1), side="right"))]
-        return float(a) + (float(b) - float(a)) * (pos - k)
-
-    lo, hi = pct(1.0), pct(99.7)
+    values = _LEVEL_VALUES[frame.scale == "linear"]
+    # numpy's default ('linear') percentile of the sorted samples: samples k and k + 1 of each
+    pos = np.array([0.01, 0.997]) * (n - 1)
+    k = np.floor(pos)
+    at = np.searchsorted(cum, np.concatenate([k, np.minimum(k + 1, n - 1)]), side="right")
+    ab = values[at].astype(float)
+    lo, hi = (ab[:2] + (ab[2:] - ab[:2]) * (pos - k)).tolist()
     if not hi > lo:
         hi = lo + 1.0
     lut = np.clip((values - lo) * (255.0 / (hi - lo)), 0, 255).astype(np.uint8)
@@ -252,13 +257,17 @@ def fan_geometry_of(frame: SonarFrame, size_px: int = FAN_SIZE_PX) -> FanGeometr
 
 
 def fan_image(
-    frame: SonarFrame, geom: FanGeometry | None = None, size_px: int = FAN_SIZE_PX
+    frame: SonarFrame,
+    geom: FanGeometry | None = None,
+    size_px: int = FAN_SIZE_PX,
+    png_level: int = PNG_LEVEL_LIVE,
 ) -> CompressedImage:
     """The fan (sector) view of the frame as a PNG ``foxglove.CompressedImage``: display levels as on the
-    dashboard, rendered by services/common/fan.FanGeometry (apex at the bottom centre, starboard right)."""
+    dashboard, rendered by services/common/fan.FanGeometry (apex at the bottom centre, starboard right).
+    ``png_level``: zlib's level (0 stored … 9); lossless at every level."""
     geom = geom or fan_geometry_of(frame, size_px)
     fan = geom.render(_u8_levels(frame))
-    ok, buf = cv2.imencode(".png", fan, _PNG_PARAMS)
+    ok, buf = cv2.imencode(".png", fan, _png_params(png_level))
     if not ok:
         raise FoxgloveInputError("PNG encoding of the fan image failed")
     return CompressedImage(
@@ -584,8 +593,7 @@ class FoxgloveWriter:
         self._maps: dict[str, _MapState] = {}
         self.count = 0  # input messages written
         self._last_log_ns = 0
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="foxglove-fan")
-        self._fans: deque[tuple[str, Future, int]] = deque()
+        self._png_level = PNG_LEVEL_LIVE if self.path is None else PNG_LEVEL_FILE
         self._closed = False
 
     # ---- channels ----
@@ -671,11 +679,9 @@ class FoxgloveWriter:
             if len(self._geoms) >= 16:
                 self._geoms.clear()
             geom = self._geoms[gkey] = fan_geometry_of(frame, self.fan_size_px)
-        # the fan is drawn and PNG-encoded on a worker thread (cv2 releases the GIL there) while this one
-        # goes on with the next messages; logged, in order, once done (this thread waits only when
-        # FAN_QUEUE frames are pending, or at close)
-        self._fans.append((f"{key}/fan", self._pool.submit(fan_image, frame, geom), log_ns))
-        self._flush_fans(len(self._fans) > FAN_QUEUE)
+        # the fan is drawn on this thread: a worker thread drawing it was slower (1.12 s against 0.94 s for
+        # the wave-basin recording): the GIL passed back and forth between the two at every cv2 call
+        self._log(f"{key}/fan", "fan", fan_image(frame, geom, png_level=self._png_level), log_ns)
         if frame.tilt_rad is not None and self._tilts.get(prefix) != frame.tilt_rad:
             # the first tilt holds from the start (timestamp 0), a change from the frame that has it
             stamp = 0 if prefix not in self._tilts else frame.header.stamp_ns
@@ -683,13 +689,6 @@ class FoxgloveWriter:
             self._log(
                 f"{prefix}/tf_static", "tf_static", sonar_mount_transform(frame.tilt_rad, stamp), log_ns
             )
-
-    def _flush_fans(self, wait: bool) -> None:
-        """Log the fans that are done, oldest first; with ``wait``, the oldest even if it is not."""
-        while self._fans and (wait or self._fans[0][1].done()):
-            topic, future, log_ns = self._fans.popleft()
-            wait = False
-            self._log(topic, "fan", future.result(), log_ns)
 
     def _nav(self, key: str, nav: NavState, log_ns: int) -> None:
         q = _nav_rotation(nav)
@@ -739,13 +738,6 @@ class FoxgloveWriter:
         if self._closed:
             return
         self._closed = True
-        try:
-            while self._fans:
-                self._flush_fans(True)
-        except FlsightError as exc:
-            self.report.skip(f"{type(exc).__name__} on a fan image: {exc}")
-        finally:
-            self._pool.shutdown()
         for prefix in list(self._maps):
             try:
                 self._emit_grid(prefix, None, self._last_log_ns, final=True)
@@ -881,6 +873,10 @@ def convert(
     report = ConvertReport(profile="foxglove", input=str(in_path), output=str(out_path))
     meta = {"converted_from": Path(in_path).name, **recording_metadata(in_path)}
     writer = FoxgloveWriter(out_path, meta, report=report)
+    # cv2 splits each fan's remap over a thread per core, which for a 320 px fan costs more than it gives:
+    # 0.34 s more CPU and no shorter wall time on the wave-basin recording. One thread while converting
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
     try:
         for i, rec in enumerate(read_recording(in_path)):
             writer.write(rec.key, rec.payload, rec.encoding, rec.log_time_ns, rec.publish_time_ns)
@@ -888,6 +884,7 @@ def convert(
                 report.seconds = time.perf_counter() - t0
                 progress(report)
     finally:
+        cv2.setNumThreads(threads)
         writer.close()
         report.seconds = time.perf_counter() - t0
     return report
