@@ -218,6 +218,7 @@ def test_beyond_loopback_only_with_tls_and_a_login(bus, tmp_path):
         proc.wait(timeout=30)
 
 
+@pytest.mark.slow  # 17 s: in the slow suite, so make test stays under 10 minutes on 2 cores
 def test_abuse_is_bounded(bus, tmp_path):
     mon = start_monitor([bus.endpoint], tmp_path / "monitor.log", "role:operator")
     pid, port = mon.proc.pid, int(mon.url.rsplit(":", 1)[1].strip("/"))

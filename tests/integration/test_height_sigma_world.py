@@ -21,7 +21,8 @@ pytestmark = pytest.mark.integration
 WORLD = Path(__file__).resolve().parents[1] / "data" / "calib-aris.yaml"
 
 
-@pytest.mark.parametrize("seed", [2, 5])
+# seed 5 in the slow suite only: make test stays under 10 minutes on 2 cores
+@pytest.mark.parametrize("seed", [2, pytest.param(5, marks=pytest.mark.slow)])
 def test_height_errors_stay_within_two_sigma_of_what_the_mapper_says(tmp_path, seed):
     s = run_demo(DemoOptions(scenario=str(WORLD), out=tmp_path, seed=seed, quiet=True, timeout_s=300))
     assert s["completed"]

@@ -34,6 +34,7 @@ objects:
 """
 
 
+@pytest.mark.slow  # 19 s: in the slow suite, so make test stays under 10 minutes on 2 cores
 def test_a_40_hz_sonar_runs_in_lockstep_without_waiting_out_navigation(tmp_path):
     path = tmp_path / "oculus-40hz.yaml"
     path.write_text(SCENARIO)
