@@ -510,12 +510,79 @@ def _json_arrays(node: Any) -> Any:
     return node
 
 
+_FOXGLOVE_SCALARS = ("boolean", "string", "number", "integer")
+_SCHEMA_NOTES = ("description", "title", "enum", "minimum", "maximum", "default")
+
+
+def _foxglove_field(node: dict, defs: dict) -> dict | None:
+    """One property's schema in the subset of JSON Schema that Foxglove reads (its ``parseJsonSchema``,
+    read in foxglove/studio 1.48's mcap-support): a single ``type`` per field, one of boolean, string,
+    number, integer, an object with ``properties`` or an array whose ``items`` is one of those but not
+    an array. None: Foxglove cannot type it (a nested array, a mixed union, a field of any type)."""
+    if "$ref" in node:  # pydantic's #/$defs/Name, inlined (Foxglove follows no reference)
+        target = defs[node["$ref"].rsplit("/", 1)[-1]]
+        node = {**target, **{k: v for k, v in node.items() if k != "$ref"}}
+    alternatives = node.get("anyOf") or node.get("oneOf")
+    if alternatives is not None:  # Optional[X] is anyOf [X, null]: typed as X, null in the data
+        typed = [a for a in alternatives if a.get("type") != "null"]
+        if len(typed) != 1:
+            return None
+        notes = {k: v for k, v in node.items() if k in _SCHEMA_NOTES and k != "default"}
+        return _foxglove_field({**typed[0], **notes}, defs)
+    kind = node.get("type")
+    if isinstance(kind, list):  # ["number", "null"]: NaN written as null
+        kinds = [k for k in kind if k != "null"]
+        if len(kinds) != 1:
+            return None
+        kind = kinds[0]
+    out = {k: v for k, v in node.items() if k in _SCHEMA_NOTES and v is not None}
+    if kind in _FOXGLOVE_SCALARS:
+        return {**out, "type": kind}
+    if kind == "object":
+        return {**out, **_foxglove_object(node, defs)}
+    if kind == "array":
+        items = node.get("items")
+        item = _foxglove_field(items, defs) if isinstance(items, dict) else None
+        if item is None or item["type"] == "array":
+            return None
+        return {**out, "type": "array", "items": item}
+    return None
+
+
+def _foxglove_object(node: dict, defs: dict) -> dict:
+    """An object's properties in Foxglove's subset; what it cannot type is named under
+    ``x-flsight-untyped`` (the JSON still carries it, and Foxglove shows it, untyped). A map (pydantic's
+    ``additionalProperties`` schema, no properties) is an object with no typed properties."""
+    props, untyped = {}, []
+    for name, field in (node.get("properties") or {}).items():
+        typed = _foxglove_field(field, defs)
+        if typed is None:
+            untyped.append(name)
+        else:
+            props[name] = typed
+    out: dict = {"type": "object", "properties": props}
+    required = [r for r in node.get("required", []) if r in props]
+    if required:
+        out["required"] = required
+    if untyped:
+        out["x-flsight-untyped"] = untyped
+    return out
+
+
 @functools.lru_cache(maxsize=64)
 def json_schema_of(cls: type[Message]) -> Schema:
     """A ``jsonschema`` Schema record for the JSON form of a flsight message class (made once per class
-    and process: pydantic's schema generation costs ~5 ms a class)."""
-    doc = _json_arrays(cls.model_json_schema(by_alias=True))
+    and process: pydantic's schema generation costs ~5 ms a class).
+
+    In the subset of JSON Schema that Foxglove parses (:func:`_foxglove_field`): pydantic's ``$defs``
+    inlined, ``Optional[X]`` typed as ``X`` (null in the data where None), NaN-able numbers as numbers.
+    Fields it cannot type (matrices: nested arrays) are listed under ``x-flsight-untyped`` and left out
+    of ``properties``; the JSON carries them all the same. The profile's msgpack twin (``flsight``
+    profile) keeps the full schema."""
+    raw = _json_arrays(cls.model_json_schema(by_alias=True))
+    doc = _foxglove_object(raw, raw.get("$defs", {}))
     doc["title"] = cls.SCHEMA
+    doc["description"] = raw.get("description", "")
     doc["x-flsight-version"] = cls.VERSION
     return Schema(name=cls.SCHEMA, encoding="jsonschema", data=json.dumps(doc).encode())
 

@@ -3,8 +3,12 @@ schema the ``mcap`` reader validates and whose every message it decodes.
 
 Protobuf channels are decoded by ``mcap-protobuf-support`` from the FileDescriptorSet each channel
 carries (foxglove-sdk's own schemas), JSON channels by a strict JSON decoder against their JSON Schema.
-A headless browser test of Foxglove's web app is not possible here (no package ships the app):
-foxglove-sdk's typed messages, which refuse a value their schema does not allow when built, stand in.
+
+And the file opened in Foxglove's own web app, in headless Chromium (tests/integration/foxglove_app.py:
+npm's ``@foxglove/studio-base`` carries the app built). That test found what the decoders above did not:
+Foxglove could not read the JSON channels' schemas (a ``$ref``, ``anyOf`` for Optional, nested arrays)
+and listed 18 problems, one per JSON channel, before services/interop/foxglove.json_schema_of wrote them
+in the subset it parses.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from services.cli import main
 from services.demo import DemoOptions, run_demo
 from services.sensor_bridge.recording import read_recording
 from services.sensor_bridge.sim.loading import _scenario_path
+from tests.integration.foxglove_app import RangeServer, foxglove_app
+from tests.integration.monitor_rig import browser_page, screenshot
 from tests.unit.test_interop_foxglove_writer import decoded_messages
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -87,3 +93,44 @@ def test_a_demo_recording_converts_to_channels_foxglove_decodes(tmp_path, basin_
     _, _, grid = decoded["flsight/auv1/mapper/map/grid"][-1]
     cells = np.frombuffer(grid.data, "<f4")
     assert grid.column_count > 0 and np.isfinite(cells).sum() > 0
+
+
+def test_foxglove_opens_the_converted_recording_and_shows_every_channel(tmp_path, basin_recording):
+    """Foxglove's own app opens the converted file over HTTP: every channel is listed with its schema,
+    the player reports no problem, and playing it draws the sonar fan and decodes a JSON channel."""
+    out = tmp_path / "fox.mcap"
+    assert main(["mcap", "convert", str(basin_recording), "--profile", "foxglove", str(out), "--quiet"]) == 0
+    summary, _ = decoded_messages(out)
+    schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    app = foxglove_app()
+    with RangeServer(app, {"fox.mcap": out}) as server, browser_page() as page:
+        console: list[str] = []
+        page.on("console", lambda m: console.append(f"{m.type}: {m.text}"))
+        page.on("pageerror", lambda e: console.append(f"pageerror: {e}"))
+        page.goto(server.page("fox.mcap"))
+        try:
+            # the player has read the file's summary when the topic list shows the channels
+            page.get_by_text("flsight/auv1/nav/state/tf", exact=True).wait_for(timeout=120_000)
+            listed = page.inner_text("body")
+            assert page.evaluate("self.__bootError") is None
+            for topic, schema in schemas.items():
+                assert topic in listed and schema in listed, (topic, schema)
+            # the default layout's image panel takes the first image topic: the fan; play draws it
+            page.get_by_text("Waiting for images on").wait_for(timeout=60_000)
+            page.locator('[title="Play"]').first.click()
+            page.get_by_text("Waiting for images on").wait_for(state="detached", timeout=60_000)
+            # a JSON channel in the raw-messages panel: decoded with its schema, matrices untyped
+            path = page.get_by_placeholder("/some/topic.msgs[0].field")
+            path.click()
+            path.fill("flsight/auv1/nav/state")
+            path.press("Enter")
+            page.get_by_text("flsight.nav.NavState @").wait_for(timeout=60_000)
+            page.get_by_text("position_covariance").first.wait_for(timeout=30_000)
+        finally:
+            shot = screenshot(page, "foxglove-app")
+            print(f"screenshot: {shot}")
+    problems = [c for c in console if "Player problem" in c or c.startswith("pageerror")]
+    errors = [c for c in console if c.startswith("error") and "GL Driver" not in c]
+    print(f"{len(console)} console messages, {len(errors)} errors")
+    assert not problems, problems[:5]
+    assert not errors, errors[:5]

@@ -360,11 +360,13 @@ def test_json_channels_are_strict_json_and_match_their_schema():
     schema = fx.json_schema_of(DvlVelocity)
     assert schema.name == "flsight.nav.DvlVelocity" and schema.encoding == "jsonschema"
     doc = json.loads(schema.data)
-    assert doc["type"] == "object" and set(data) == set(doc["properties"])
-    ranges = doc["properties"]["beam_ranges_m"]
-    assert ranges["type"] == "array" and ranges["items"]["type"] == ["number", "null"]
-    cov = doc["properties"]["velocity_covariance"]
-    assert cov["items"]["type"] == "array" and cov["items"]["items"]["type"] == "number"
+    untyped = {"velocity_covariance", "beam_unit_vectors"}  # matrices: Foxglove types no nested array
+    assert doc["type"] == "object" and set(doc["x-flsight-untyped"]) == untyped
+    assert set(data) == set(doc["properties"]) | untyped and not untyped & set(doc["properties"])
+    ranges = doc["properties"]["beam_ranges_m"]  # NaN as null in the data, a number in the schema
+    assert ranges["type"] == "array" and ranges["items"]["type"] == "number"
+    assert doc["properties"]["header"]["properties"]["stamp_ns"]["type"] == "integer"  # $defs inlined
+    assert data["velocity_covariance"] == np.eye(3).tolist()
 
 
 def test_the_map_grid_equals_heightgrids_raw_maximum():
@@ -398,3 +400,39 @@ def test_the_map_grid_equals_heightgrids_raw_maximum():
     ok = ~np.isnan(want.values)
     assert np.array_equal(grid.heights_m[ok], want.values[ok].astype(np.float32))
     assert np.array_equal(grid.counts, np.nan_to_num(ref.grid(field="count").values).astype(np.int32))
+
+
+def _foxglove_can_type(node: dict, where: str) -> None:
+    """Foxglove 1.48's parseJsonSchema, as its rules read (mcap-support): an object's every property has
+    one ``type`` among boolean, string, number, integer, object (with properties) and array, whose
+    ``items`` has one of those but array; no reference, no union."""
+    assert node.get("type") == "object" and isinstance(node.get("properties"), dict), where
+    for name, field in node["properties"].items():
+        at = f"{where}.{name}"
+        assert "$ref" not in field and "anyOf" not in field and "oneOf" not in field, at
+        kind = field.get("type")
+        assert kind in ("boolean", "string", "number", "integer", "object", "array"), (at, kind)
+        if kind == "object":
+            _foxglove_can_type(field, at)
+        if kind == "array":
+            item = field["items"].get("type")
+            assert item in ("boolean", "string", "number", "integer", "object"), (at, item)
+            if item == "object":
+                _foxglove_can_type(field["items"], at + "[]")
+
+
+def test_every_message_schema_is_in_the_subset_foxglove_parses():
+    """Every bus message's JSON Schema is one Foxglove types (the browser test opens a whole recording);
+    what it cannot type is named, not dropped silently."""
+    from schemas.registry import MESSAGES
+
+    untyped = {}
+    for name, cls in MESSAGES.items():
+        doc = json.loads(fx.json_schema_of(cls).data)
+        _foxglove_can_type(doc, name)
+        untyped[name] = doc.get("x-flsight-untyped", [])
+        assert doc["title"] == name and doc["x-flsight-version"] == cls.VERSION
+    # the matrices, and nothing else at the top level
+    assert untyped["flsight.nav.NavState"] == ["position_covariance", "velocity_covariance"]
+    assert untyped["flsight.sonar.SonarFrame"] == ["image"]
+    assert untyped["flsight.health.Health"] == []

@@ -57,7 +57,7 @@ def write_all(writer, prefix="flsight/auv3"):
 
 class JsonDecoderFactory(McapDecoderFactory):
     """Decodes ``json`` channels whose schema is a ``jsonschema`` object: strict JSON (no NaN), every
-    key a declared property, every required property present."""
+    key a declared property (typed, or named untyped), every required property present."""
 
     def decoder_for(self, message_encoding, schema):
         if message_encoding != "json":
@@ -65,7 +65,8 @@ class JsonDecoderFactory(McapDecoderFactory):
         assert schema is not None and schema.encoding == "jsonschema"
         doc = json.loads(schema.data)
         assert doc["type"] == "object"
-        props, required = set(doc["properties"]), set(doc.get("required", []))
+        props = set(doc["properties"]) | set(doc.get("x-flsight-untyped", []))
+        required = set(doc.get("required", []))
 
         def no_constant(c):
             raise ValueError(f"not strict JSON: {c}")
