@@ -90,6 +90,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         deploy=args.deploy,
         timeout_s=args.timeout,
+        closed_loop=args.closed_loop,
     )
     try:
         return 0 if run_evaluate(opts).all_completed else 1
@@ -442,6 +443,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--jobs", type=int, default=1, help="Runs at once (each its own stack and Zenoh port).")
     s.add_argument("--deploy", default=None, help="Deploy YAML (default: the packaged vehicle.yaml).")
     s.add_argument("--timeout", type=float, default=900.0, help="Give up on one run after this many seconds.")
+    s.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="Each run flies the trigger's commands (flsight demo --closed-loop): the inspections scored.",
+    )
     s.set_defaults(func=_cmd_evaluate)
 
     s = sub.add_parser(

@@ -131,6 +131,16 @@ FIGURES: list[tuple[str, str, str]] = [
     ("tracker.coverage.objects_failing", "tracker coverage, objects below the floor", "max"),
     ("tracker.flow_difference_px.median", "flow difference, median (px)", "max"),
     ("tracker.flow_difference_px.p95", "flow difference, 95th percentile (px)", "max"),
+    ("inspection.floors.objects_inspected", "closed loop: objects >= 0.2 m inspected to 90 %", "min"),
+    ("inspection.floors.worst_object_coverage", "closed loop: worst object's camera coverage", "min"),
+    ("inspection.floors.worst_return_distance_m", "closed loop: farthest return from the line (m)", "max"),
+    ("inspection.floors.not_back_on_line", "closed loop: inspections never back on the line", "max"),
+    ("inspection.false_inspections", "closed loop: false inspections", "max"),
+    ("inspection.floors.heights_worse_after", "closed loop: heights worse after inspection", "max"),
+    ("inspection.mission.inspection_time_s", "closed loop: time in inspections (s)", "max"),
+    ("inspection.mission.survey_not_flown_m", "closed loop: survey not flown by the end (m)", "max"),
+    ("inspection.mission.min_altitude_m", "closed loop: lowest true altitude (m)", "min"),
+    ("inspection.mission.min_clearance_over_objects_m", "closed loop: least clearance over tops (m)", "min"),
     ("navigation.final_position_error_m", "navigation final horizontal error (m)", "max"),
     ("navigation.max_position_error_m", "navigation largest horizontal error (m)", "max"),
     ("navigation.final_error_percent_of_distance", "navigation final error (% of distance)", "max"),
@@ -597,6 +607,7 @@ class EvaluateOptions:
     deploy: str | Path | None = None
     timeout_s: float = 900.0  # of one run
     quiet: bool = False
+    closed_loop: bool = False  # the vehicle flies the trigger's commands (flsight demo --closed-loop)
 
 
 @dataclass
@@ -622,6 +633,8 @@ def _demo_command(spec: RunSpec, run_dir: Path, opts: EvaluateOptions) -> list[s
         cmd += ["--realism", spec.realism]
     if opts.deploy is not None:
         cmd += ["--deploy", str(Path(opts.deploy).resolve())]
+    if opts.closed_loop:
+        cmd.append("--closed-loop")
     return cmd
 
 

@@ -23,6 +23,11 @@ survey path not reached by the end against a vehicle that kept its line (m of su
 at 1 Hz) and the part of it skipped by rejoining the line ahead, commands flown and late, the lowest
 true altitude and the least clearance over any object (altitude above its top while over its
 footprint).
+
+``floors``: issue 19's floors as single figures, for ``flsight evaluate --closed-loop``: the objects at
+least ``FLOOR_HEIGHT_M`` tall, how many of them the camera covered to ``FLOOR_COVERAGE`` (an object no
+trigger served counts 0), the worst such coverage, the farthest return from the line, triggers never
+back on the line, and triggers whose height error after the inspection is larger than before.
 """
 
 from __future__ import annotations
@@ -39,6 +44,8 @@ from .sensor_bridge.sim.trajectory import path_horizontal
 __all__ = ["inspection_results", "object_points"]
 
 SAMPLE_HZ = 10.0
+FLOOR_HEIGHT_M = 0.2  # issue 19: every object at least this tall is approached and inspected …
+FLOOR_COVERAGE = 0.9  # … to this camera coverage
 
 
 def object_points(obj: Any, step_m: float = 0.05) -> np.ndarray:
@@ -171,6 +178,22 @@ def inspection_results(sim: Any, rec: Any, out: Path, trigger_argv: list[str]) -
     if log.exists():
         flown = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
     inspect_s = sum(e["duration_s"] or 0.0 for e in rows)
+    # issue 19's floors, one number each for flsight evaluate: objects of at least FLOOR_HEIGHT_M (a
+    # trigger never served one: coverage 0), the farthest return, heights that got worse
+    tall = [o for o in objects if o.top_height_m >= FLOOR_HEIGHT_M]
+    coverages = [per_object.get(o.id) or 0.0 for o in tall]
+    returns = [e["return_distance_m"] for e in rows if e.get("return_distance_m") is not None]
+    scored = [e for e in rows if e.get("height_error_after_m") is not None]
+    floors = {
+        "objects": len(tall),
+        "objects_inspected": sum(1 for c in coverages if c >= FLOOR_COVERAGE),
+        "worst_object_coverage": _r(min(coverages)) if coverages else None,
+        "worst_return_distance_m": _r(max(returns), 2) if returns else None,
+        "not_back_on_line": sum(1 for e in rows if "back_on_line_s" not in e),
+        "heights_worse_after": sum(
+            1 for e in scored if e["height_error_after_m"] > e["height_error_before_m"] + 1e-9
+        ),
+    }
     return {
         "camera": {
             "fov_along_deg": camera.fov_along_deg,
@@ -181,6 +204,7 @@ def inspection_results(sim: Any, rec: Any, out: Path, trigger_argv: list[str]) -
         "triggers": rows,
         "object_coverage": per_object,
         "false_inspections": sum(1 for e in rows if e.get("object_id") is None),
+        "floors": floors,
         "mission": {
             "inspection_time_s": _r(inspect_s, 1),
             "inspection_distance_m": _r(inspect_s * v, 1),

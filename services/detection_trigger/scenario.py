@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -103,6 +104,21 @@ class ScenarioConfig(BaseModel):
         gt=0,
         description="Over a tall object the inspection flies at least this far above its top, taken at the "
         "trigger's height + 2σ (m): the altitude is max(inspection_altitude_m, that).",
+    )
+    clearance_area_margin_m: float = Field(
+        3.0,
+        ge=0,
+        description="The inspection altitude clears the highest thing known within this of the object's box "
+        "(m): every trigger there, at its height + 2σ, and the map's tops there (the service's grid, at "
+        "top + 2σ). The lawn-mower flies 0.5 m beyond the box and turns at radius 1.43 m (0.5 m/s at "
+        "20°/s): 3 m holds both turns of a line end.",
+    )
+    altitude_check_s: float = Field(
+        2.0,
+        gt=0,
+        description="In APPROACH and INSPECT the altitude is worked out again this often (s of stamps), "
+        "and on each revision; one that must rise by more than 5 cm re-issues the command. It never "
+        "comes down within one inspection.",
     )
     survey_altitude_m: float = Field(3.0, gt=0, description="Altitude of the sonar survey to return to (m).")
     approach_timeout_s: float = Field(120.0, gt=0, description="Give up the approach after this long (s).")
@@ -218,6 +234,11 @@ class ScenarioOutput:
         self.commands += other.commands
 
 
+def _boxes_meet(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two boxes ``[n0, n1, e0, e1]`` overlap (touching counts)."""
+    return bool(a[0] <= b[1] and b[0] <= a[1] and a[2] <= b[3] and b[2] <= a[3])
+
+
 def _horizontal_distance(a: np.ndarray, b: np.ndarray) -> float:
     return float(math.hypot(a[0] - b[0], a[1] - b[1]))
 
@@ -254,6 +275,13 @@ class ScenarioMachine:
         self._passes, self._over_area = 0, False  # passes over the area; near it since the last one
         self.coverage_of: dict[str, float] = {}
         """Per trigger served: the fraction of its footprint the camera imaged (navigation's estimate)."""
+        self.area_top: Callable[[np.ndarray], float | None] | None = None
+        """The highest top (m above the floor, + 2σ) the map knows within a box ``[n0, n1, e0, e1]`` (m), or
+        None; the trigger service sets it from its grid (clearance_area_margin_m)."""
+        self._commanded_altitude = math.nan  # the altitude of the last goto/inspect sent (m)
+        self._altitude_checked_ns = 0
+        self.altitude_raises = 0
+        """Commands re-issued because the area's known top rose (the health counts them)."""
 
     # -- views --------------------------------------------------------------------------------
 
@@ -347,7 +375,9 @@ class ScenarioMachine:
                 elapsed = (int(now_ns) - self._entered_ns) * 1e-9
                 remaining = max(self.config.approach_timeout_s - elapsed, 1e-3)
                 out.commands.append(self._goto(now_ns, tid, remaining))
-
+                return out
+        if self.state in ("APPROACH", "INSPECT") and self.active_trigger_id is not None:
+            out.extend(self._raise_altitude(now_ns))  # any revision may raise the area's known top
         return out
 
     def step(
@@ -379,20 +409,17 @@ class ScenarioMachine:
             if math.isfinite(yaw_rad) and math.isfinite(altitude_m):
                 north, east = float(self._vehicle[0]), float(self._vehicle[1])
                 self._look(north, east, float(yaw_rad), float(altitude_m))
+        if self.state in ("APPROACH", "INSPECT"):
+            if (now_ns - self._altitude_checked_ns) * 1e-9 >= cfg.altitude_check_s:
+                out.extend(self._raise_altitude(now_ns))
         if self.state == "APPROACH":
             if _horizontal_distance(self._vehicle, self._waypoint) <= cfg.arrival_radius_m:
                 out.transitions.append(self._enter(now_ns, "INSPECT", "arrived"))
                 self._passes, self._over_area = 1, True
                 out.commands.append(
-                    MissionCommandOut(
+                    self._inspect(
                         now_ns,
-                        "inspect",
-                        self.active_trigger_id,
-                        self._waypoint.copy(),
-                        self._altitude(),
                         cfg.inspect_duration_s if cfg.inspect_until == "duration" else cfg.inspect_timeout_s,
-                        extent_ne=self._extent(),
-                        object_height_m=self._object_height(),
                     )
                 )
             elif elapsed >= cfg.approach_timeout_s:
@@ -477,6 +504,8 @@ class ScenarioMachine:
             self._status[tid] = "active"
             self._resume_point = self._vehicle.copy()  # where the survey is left
             self._resume_heading = self._yaw
+            self._commanded_altitude = math.nan
+            self._altitude_checked_ns = int(now_ns)
             self._waypoint = self._waypoint_over(self._triggers[tid])
             self._poses = []
             self.coverage_of[tid] = 0.0
@@ -513,17 +542,55 @@ class ScenarioMachine:
         out.extend(self._dispatch(now_ns))
         return out
 
-    def _waypoint_over(self, event: TriggerEvent) -> np.ndarray:
-        down = float(event.position_ned[2]) - self._altitude(event)
+    def _waypoint_over(self, event: TriggerEvent, altitude: float | None = None) -> np.ndarray:
+        down = float(event.position_ned[2]) - (self._altitude(event) if altitude is None else altitude)
         if not math.isfinite(down):
             down = float(self._vehicle[2])
         return np.array([float(event.position_ned[0]), float(event.position_ned[1]), down])
 
     def _goto(self, now_ns: int, tid: str, timeout_s: float) -> MissionCommandOut:
+        alt = self._commanded()
         return MissionCommandOut(
-            int(now_ns), "goto", tid, self._waypoint.copy(), self._altitude(), timeout_s,
+            int(now_ns), "goto", tid, self._waypoint.copy(), alt, timeout_s,
             extent_ne=self._extent(), object_height_m=self._object_height(),
         )  # fmt: skip
+
+    def _inspect(self, now_ns: int, timeout_s: float) -> MissionCommandOut:
+        alt = self._commanded()
+        return MissionCommandOut(
+            int(now_ns), "inspect", self.active_trigger_id, self._waypoint.copy(), alt,
+            timeout_s, extent_ne=self._extent(), object_height_m=self._object_height(),
+        )  # fmt: skip
+
+    def _commanded(self) -> float:
+        """The altitude to command: the area's (:meth:`_altitude`), never below what this trigger's
+        commands already asked for; the waypoint's depth follows it."""
+        alt = self._altitude()
+        if math.isfinite(self._commanded_altitude):
+            alt = max(alt, self._commanded_altitude)
+        self._commanded_altitude = alt
+        ev = self._triggers.get(self.active_trigger_id or "")
+        if ev is not None and np.isfinite(self._waypoint).all():
+            self._waypoint = self._waypoint_over(ev, alt)
+        return alt
+
+    def _raise_altitude(self, now_ns: int) -> ScenarioOutput:
+        """APPROACH / INSPECT: the command again, higher, where the area's known top now needs more than
+        5 cm more altitude than was commanded (checked every ``altitude_check_s`` and on revisions)."""
+        out = ScenarioOutput()
+        self._altitude_checked_ns = int(now_ns)
+        if not self._altitude() > self._commanded_altitude + 0.05:
+            return out
+        self.altitude_raises += 1
+        elapsed = (int(now_ns) - self._entered_ns) * 1e-9
+        tid = self.active_trigger_id
+        if self.state == "APPROACH" and tid is not None:
+            out.commands.append(self._goto(now_ns, tid, max(self.config.approach_timeout_s - elapsed, 1e-3)))
+        elif self.state == "INSPECT":
+            cfg = self.config
+            limit = cfg.inspect_duration_s if cfg.inspect_until == "duration" else cfg.inspect_timeout_s
+            out.commands.append(self._inspect(now_ns, max(limit - elapsed, 1e-3)))
+        return out
 
     def _back_on_line(self) -> bool:
         """RETURN: within ``return_radius_m`` of the point where the survey was left or, with headings
@@ -558,24 +625,33 @@ class ScenarioMachine:
             return self._to_return(now_ns, "inspect_incomplete", "timeout")
         self._passes += 1
         elapsed = (int(now_ns) - self._entered_ns) * 1e-9
-        out.commands.append(
-            MissionCommandOut(
-                now_ns, "inspect", self.active_trigger_id, self._waypoint.copy(), self._altitude(),
-                max(cfg.inspect_timeout_s - elapsed, 1e-3), extent_ne=ext,
-                object_height_m=self._object_height(),
-            )
-        )  # fmt: skip
+        out.commands.append(self._inspect(now_ns, max(cfg.inspect_timeout_s - elapsed, 1e-3)))
         return out
 
     def _altitude(self, event: TriggerEvent | None = None) -> float:
         """The inspection altitude over the active trigger's object (or ``event``'s): the configured one,
-        or ``inspection_clearance_m`` over its top at height + 2σ where that is higher."""
+        or ``inspection_clearance_m`` over the highest thing known in the area the inspection flies (its
+        box grown by ``clearance_area_margin_m``) where that is higher: the object's top at height + 2σ,
+        every other trigger's whose box reaches into the area, and the map's tops there
+        (:attr:`area_top`). The object's own height alone is not enough: the first trigger on a wreck
+        may be one low corner of it (issue 19's note: a wreck triggered at 0.22 m for its 1.5 m)."""
         cfg = self.config
         ev = event if event is not None else self._triggers.get(self.active_trigger_id or "")
-        if ev is None or not math.isfinite(ev.height_m):
+        if ev is None:
             return cfg.inspection_altitude_m
-        sigma = ev.height_sigma_m if math.isfinite(ev.height_sigma_m) else 0.0
-        return max(cfg.inspection_altitude_m, float(ev.height_m) + 2.0 * sigma + cfg.inspection_clearance_m)
+        m = cfg.clearance_area_margin_m
+        area = np.asarray(ev.bbox_ne, float) + np.array([-m, m, -m, m])
+        top = -math.inf
+        for other in self._triggers.values():
+            if other is ev or _boxes_meet(np.asarray(other.bbox_ne, float), area):
+                if math.isfinite(other.height_m):
+                    sigma = other.height_sigma_m if math.isfinite(other.height_sigma_m) else 0.0
+                    top = max(top, float(other.height_m) + 2.0 * sigma)
+        if self.area_top is not None:
+            mapped = self.area_top(area)
+            if mapped is not None and math.isfinite(mapped):
+                top = max(top, float(mapped))
+        return max(cfg.inspection_altitude_m, top + cfg.inspection_clearance_m)
 
     def _object_height(self) -> float | None:
         ev = self._triggers.get(self.active_trigger_id or "")

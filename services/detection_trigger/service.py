@@ -193,6 +193,7 @@ class TriggerService(Service):
         self.grid_settled = False  # the grid's cell follows the map's (_settle_grid), once
         self.objects = ObjectTracker(settings.objects)
         self.machine = ScenarioMachine(settings.scenario)
+        self.machine.area_top = self._area_top  # the inspection altitude clears the map's tops too
         self.nav: NavState | None = None
         # the state navigation sent for each of the newest pings, and the one of the newest scan line's
         # ping: an object's fallback down comes from the map's own time, not from however far navigation
@@ -566,6 +567,18 @@ class TriggerService(Service):
             self.evaluate()
         self.store.close()
 
+    def _area_top(self, box_ne: np.ndarray) -> float | None:
+        """The highest confirmed top + 2σ (m above the floor) of the grid's cells whose centre lies in
+        ``box_ne`` ``[n0, n1, e0, e1]`` (m), None where none is confirmed (ScenarioMachine.area_top)."""
+        cells = self.grid.cells(box_ne)
+        if not len(cells):
+            return None
+        top = np.asarray(cells.top_height, float)
+        sigma = np.zeros_like(top) if cells.top_sigma is None else np.asarray(cells.top_sigma, float)
+        top = top + 2.0 * np.where(np.isfinite(sigma), sigma, 0.0)
+        ok = np.isfinite(top)
+        return float(top[ok].max()) if ok.any() else None
+
     def health(self):
         h = super().health()
         stats = {
@@ -581,6 +594,7 @@ class TriggerService(Service):
             "window_skipped_lines": float(self.lines_not_looked),
             "nav_over_limit_states": float(self.nav_over_limit_states),
             "cell_size_m": float(self.grid.cell_size_m),
+            "inspection.altitude_raises": float(self.machine.altitude_raises),
         }
         if self.machine.coverage is not None:
             stats["inspection.coverage"] = float(self.machine.coverage)

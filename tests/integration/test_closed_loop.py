@@ -81,6 +81,13 @@ def test_the_vehicle_approaches_inspects_and_returns(tmp_path):
         assert e["back_on_line_s"] is not None and e["return_distance_m"] <= 5.0, (oid, e)
     m = i["mission"]
     assert i["false_inspections"] == 0
+    # the floors' figures agree with the rows (both objects are taller than 0.2 m)
+    f = i["floors"]
+    assert f["objects"] == 2 and f["objects_inspected"] == 2 and f["not_back_on_line"] == 0
+    assert f["worst_object_coverage"] == min(e["camera_coverage"] for e in rows.values())
+    assert f["worst_return_distance_m"] == max(e["return_distance_m"] for e in rows.values())
+    worse = sum(e["height_error_after_m"] > e["height_error_before_m"] + 1e-9 for e in rows.values())
+    assert f["heights_worse_after"] == worse
     assert m["commands_late"] == 0 and m["commands_flown"] >= 6
     # it went down towards the inspection altitude, and the camera imaged the object on the way: from 2 m
     # above a 0.5 m top the slant range is within the 2.5 m visibility, from the survey's 3 m it is not

@@ -315,3 +315,54 @@ def test_the_area_to_cover_is_grown_by_the_margin_and_two_sigma():
     outs2, t = _pass(m, 21.0, 20.0, 0.0, east=1.0, yaw=np.pi)
     outs3, _ = _pass(m, t, 0.0, 20.0, east=-0.4)
     assert [x.reason for o in outs2 + outs3 for x in o.transitions] == ["inspected"]
+
+
+def _tall(k: int, north: float, east: float, height: float, revision: int = 0) -> TriggerEvent:
+    ev = _trigger(k, north, east, revision=revision)
+    return TriggerEvent(**{**ev.__dict__, "height_m": height, "height_sigma_m": 0.05})
+
+
+def test_the_inspection_altitude_clears_every_top_known_in_the_area():
+    """The altitude clears, by inspection_clearance_m, the highest of: the object (h + 2σ), any other
+    trigger whose box reaches within clearance_area_margin_m of it, and the map's tops there; a trigger
+    farther off does not count."""
+    cfg = CFG.model_copy(
+        update={"clearance_area_margin_m": 3.0, "inspection_clearance_m": 0.75, "require_acknowledge": True}
+    )
+    m = ScenarioMachine(cfg)
+    m.step(0, [0.0, 0.0, 15.0], altitude_m=3.0)
+    for ev in (_tall(1, 12.0, 0.3, 0.5), _tall(2, 40.0, 0.3, 3.0), _tall(3, 14.5, 0.3, 1.2)):
+        assert m.on_trigger(ev, 1 * S).commands == []  # queued, none acknowledged
+    # trg-0002 stands 28 m off; trg-0003's box starts 1.5 m past trg-0001's: within the 3 m
+    (goto,) = m.operator("acknowledge", "trg-0001", "alice", 2 * S).commands
+    assert goto.trigger_id == "trg-0001"
+    assert goto.altitude_m == pytest.approx(1.2 + 2 * 0.05 + 0.75)  # trg-0003's top, not trg-0002's
+    np.testing.assert_allclose(goto.waypoint_ned, [12.0, 0.3, 18.0 - goto.altitude_m])
+
+
+def test_a_higher_top_in_the_map_raises_the_commands_and_a_lower_one_never_lowers_them():
+    cfg = CFG.model_copy(update={"altitude_check_s": 2.0, "inspection_clearance_m": 0.75})
+    m = ScenarioMachine(cfg)
+    mapped = {"top": 0.6}
+    boxes = []
+    m.area_top = lambda box: boxes.append(np.asarray(box).copy()) or mapped["top"]
+    m.step(0, [0.0, 0.0, 15.0], altitude_m=3.0)
+    (goto,) = m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S).commands
+    assert goto.altitude_m == 1.5  # 0.6 + 0.75 < the configured 1.5
+    np.testing.assert_allclose(boxes[-1], [11.5 - 3.0, 12.5 + 3.0, -0.2 - 3.0, 0.8 + 3.0])  # the area
+    mapped["top"] = 1.4  # a closer look at something tall beside it
+    assert m.step(2 * S, [4.0, 0.3, 16.0]).commands == []  # 1 s after the goto: not checked yet
+    (again,) = m.step(3 * S, [5.0, 0.3, 16.0]).commands
+    assert again.command == "goto" and again.altitude_m == pytest.approx(1.4 + 0.75)
+    np.testing.assert_allclose(again.waypoint_ned, [12.0, 0.3, 18.0 - 2.15])
+    assert again.timeout_s == pytest.approx(60 - 2)  # what is left of the approach
+    assert m.altitude_raises == 1
+    mapped["top"] = 0.1  # the map's top drops (a recomputed cell): the vehicle does not come down
+    assert m.step(6 * S, [8.0, 0.3, 16.0]).commands == []
+    out = m.step(9 * S, [11.6, 0.3, 16.0])  # arrived: the inspection keeps the raised altitude
+    assert out.commands[0].command == "inspect" and out.commands[0].altitude_m == pytest.approx(2.15)
+    # in INSPECT a revision that raises the object itself re-issues the inspection, higher
+    (higher,) = m.on_trigger(_tall(1, 12.0, 0.3, 2.0, revision=1), 10 * S).commands
+    assert higher.command == "inspect" and higher.altitude_m == pytest.approx(2.0 + 0.1 + 0.75)
+    assert higher.timeout_s == pytest.approx(10 - 1)  # inspect_duration_s less the second gone
+    assert m.altitude_raises == 2
