@@ -178,6 +178,20 @@ class ScenarioConfig(BaseModel):
     require_acknowledge: bool = Field(
         False, description="A trigger waits in the queue until an operator acknowledges it."
     )
+    while_awaiting: Literal["survey", "loiter"] = Field(
+        "survey",
+        description="With require_acknowledge, what the vehicle does while a trigger waits for an "
+        "operator: 'survey' keeps its line (the trigger is served from wherever the vehicle is when it "
+        "is acknowledged); 'loiter' holds at survey altitude where it is (command 'hold': circles of its "
+        "turn radius) until each waiting trigger is acknowledged (the approach starts from there) or "
+        "vetoed (it resumes its line where it left it), or loiter_timeout_s passes.",
+    )
+    loiter_timeout_s: float = Field(
+        600.0,
+        gt=0,
+        description="'loiter': with no operator's decision after this long the vehicle resumes its survey "
+        "(s; a link that dropped must not hold it for ever); the triggers stay queued for the operator.",
+    )
     operators: list[str] = Field(
         default_factory=list, description="Operator identities whose commands are accepted (none: nobody's)."
     )
@@ -188,7 +202,7 @@ class Transition:
     """One state change at ``stamp_ns`` (UTC ns): ``previous`` → ``state`` for ``trigger_id``, by ``reason``.
 
     Reasons: trigger, arrived, inspected, inspect_timeout, timeout, veto, abort, resumed, return_timeout,
-    simulation.
+    simulation, awaiting_operator (SEARCH → SEARCH: a hold begins), loiter_timeout.
     """
 
     stamp_ns: int
@@ -202,9 +216,11 @@ class Transition:
 class MissionCommandOut:
     """What the vehicle controller must do next (the fields of ``schemas.trigger.MissionCommand``).
 
-    ``command``: 'goto' | 'inspect' | 'resume_survey'. ``waypoint_ned`` ``(3,)``: target (m, world NED;
-    its down is the object's seafloor down minus the inspection altitude, or the vehicle's last down
-    when the seafloor depth is unknown, NaN only when neither is known; hold ``altitude_m``).
+    ``command``: 'goto' | 'inspect' | 'resume_survey' | 'hold' (loiter where ``waypoint_ned`` is, the
+    vehicle's position, at ``altitude_m``, until the next command). ``waypoint_ned`` ``(3,)``: target
+    (m, world NED; its down is the object's seafloor down minus the inspection altitude, or the
+    vehicle's last down when the seafloor depth is unknown, NaN only when neither is known; hold
+    ``altitude_m``).
     ``altitude_m``: altitude to hold (m above the seafloor). ``timeout_s``: give up after (s).
     ``survey_line``: the survey leg to resume (resume_survey only, None if never told). ``extent_ne``
     ``(2,)``: north/east extent of the area to inspect (m; goto and inspect), else None;
@@ -212,7 +228,7 @@ class MissionCommandOut:
     """
 
     stamp_ns: int
-    command: Literal["goto", "inspect", "resume_survey"]
+    command: Literal["goto", "inspect", "resume_survey", "hold"]
     trigger_id: str | None
     waypoint_ned: np.ndarray
     altitude_m: float
@@ -282,6 +298,9 @@ class ScenarioMachine:
         self._altitude_checked_ns = 0
         self.altitude_raises = 0
         """Commands re-issued because the area's known top rose (the health counts them)."""
+        self._holding_since: int | None = None  # 'loiter': when the hold for waiting triggers began
+        self._left: tuple[np.ndarray, float | None] | None = None  # where (and heading) the survey was left
+        self._waited: set[str] = set()  # triggers a hold has already waited for
 
     # -- views --------------------------------------------------------------------------------
 
@@ -400,9 +419,12 @@ class ScenarioMachine:
         out = ScenarioOutput()
         self._yaw = float(yaw_rad) if yaw_rad is not None and math.isfinite(yaw_rad) else None
         if self.state == "SEARCH":
-            if survey_line is not None:
+            if survey_line is not None and self._holding_since is None:
                 self._survey_line = int(survey_line)
             out.extend(self._dispatch(now_ns))
+            held = self._holding_since
+            if held is not None and (now_ns - held) * 1e-9 >= cfg.loiter_timeout_s:
+                out.extend(self._end_hold(now_ns, "loiter_timeout"))
             return out
         elapsed = (now_ns - self._entered_ns) * 1e-9
         if self.state in ("APPROACH", "INSPECT") and yaw_rad is not None and altitude_m is not None:
@@ -483,6 +505,8 @@ class ScenarioMachine:
         elif self._status[trigger_id] == "queued":
             self._queue.remove(trigger_id)
             self._status[trigger_id] = "vetoed"
+            if self.state == "SEARCH" and self._holding_since is not None and not self._waiting():
+                out.extend(self._end_hold(now_ns, "veto"))  # nothing left to wait for: back to the line
         return out
 
     # -- transitions --------------------------------------------------------------------------
@@ -494,7 +518,8 @@ class ScenarioMachine:
         return tr
 
     def _dispatch(self, now_ns: int) -> ScenarioOutput:
-        """In SEARCH: start the approach of the first eligible queued trigger."""
+        """In SEARCH: start the approach of the first eligible queued trigger; with none, and a trigger
+        waiting for an operator under ``while_awaiting: loiter``, hold (:meth:`_hold`)."""
         out = ScenarioOutput()
         for tid in self._queue:
             if self.config.require_acknowledge and tid not in self._acknowledged:
@@ -502,8 +527,9 @@ class ScenarioMachine:
             self._queue.remove(tid)
             self.active_trigger_id = tid
             self._status[tid] = "active"
-            self._resume_point = self._vehicle.copy()  # where the survey is left
-            self._resume_heading = self._yaw
+            # where the survey is left: here, or where the vehicle left it to loiter
+            self._resume_point, self._resume_heading = self._left or (self._vehicle.copy(), self._yaw)
+            self._holding_since, self._left = None, None
             self._commanded_altitude = math.nan
             self._altitude_checked_ns = int(now_ns)
             self._waypoint = self._waypoint_over(self._triggers[tid])
@@ -512,7 +538,49 @@ class ScenarioMachine:
             self._footprint(self._triggers[tid])
             out.transitions.append(self._enter(now_ns, "APPROACH", "trigger"))
             out.commands.append(self._goto(now_ns, tid, self.config.approach_timeout_s))
-            break
+            return out
+        return self._hold(now_ns)
+
+    def _waiting(self) -> list[str]:
+        return [t for t in self._queue if t not in self._acknowledged]
+
+    def _hold(self, now_ns: int) -> ScenarioOutput:
+        """'loiter' (require_acknowledge): a trigger no hold has waited for yet waits for an operator, so
+        the vehicle holds where it is, at survey altitude (command 'hold', transition SEARCH → SEARCH
+        'awaiting_operator'); where it left the survey is kept for the approach's return."""
+        cfg, out = self.config, ScenarioOutput()
+        fresh = [t for t in self._waiting() if t not in self._waited]
+        if not (cfg.require_acknowledge and cfg.while_awaiting == "loiter" and fresh):
+            return out
+        self._waited.update(fresh)
+        if self._holding_since is not None or not np.isfinite(self._vehicle).all():
+            return out
+        self._holding_since = int(now_ns)
+        self._left = (self._vehicle.copy(), self._yaw)
+        out.transitions.append(self._enter(now_ns, "SEARCH", "awaiting_operator"))
+        out.commands.append(
+            MissionCommandOut(
+                int(now_ns), "hold", fresh[0], self._vehicle.copy(), cfg.survey_altitude_m,
+                cfg.loiter_timeout_s,
+            )  # fmt: skip
+        )
+        return out
+
+    def _end_hold(self, now_ns: int, reason: str) -> ScenarioOutput:
+        """Back to the survey from a hold: every waiting trigger was vetoed, or loiter_timeout_s passed
+        (``reason`` 'veto' / 'loiter_timeout'); resume_survey where the vehicle left its line."""
+        out = ScenarioOutput()
+        if self._holding_since is None or self._left is None:
+            return out
+        point = self._left[0]
+        self._holding_since, self._left = None, None
+        out.transitions.append(self._enter(now_ns, "SEARCH", reason))
+        out.commands.append(
+            MissionCommandOut(
+                int(now_ns), "resume_survey", None, point.copy(), self.config.survey_altitude_m,
+                self.config.return_timeout_s, self._survey_line,
+            )
+        )  # fmt: skip
         return out
 
     def _to_return(self, now_ns: int, reason: str, status: TriggerStatus) -> ScenarioOutput:

@@ -100,16 +100,19 @@ def test_the_vehicle_approaches_inspects_and_returns(tmp_path):
     assert summary["navigation"]["states"] == 500
 
 
-@pytest.mark.slow  # 85 s on 2 cores: the CI's slow suite
+@pytest.mark.slow  # 85 s each on 2 cores: the CI's slow suite
 @pytest.mark.timeout(900)
-def test_a_veto_mid_approach_returns_the_vehicle_and_keeps_the_queue(tmp_path):
+@pytest.mark.parametrize("while_awaiting", ["survey", "loiter"])
+def test_a_veto_mid_approach_returns_the_vehicle_and_keeps_the_queue(tmp_path, while_awaiting):
     """With ``require_acknowledge`` the operator (this test, on cmd/operator) acknowledges the first
     trigger, vetoes it as soon as its approach starts, and only then acknowledges the others (each waits
-    in the queue, unserved, until then): the vehicle goes back to its line and the others are served."""
+    in the queue, unserved, until then): the vehicle goes back to its line and the others are served.
+    ``loiter``: while the first waits for its acknowledgement the vehicle holds, circling at survey
+    altitude, and the approach starts from the hold."""
     deploy = yaml.safe_load(DEPLOY.read_text())
-    deploy["services"]["detection_trigger"]["settings"].setdefault("scenario", {})["require_acknowledge"] = (
-        True
-    )
+    scenario = deploy["services"]["detection_trigger"]["settings"].setdefault("scenario", {})
+    scenario["require_acknowledge"] = True
+    scenario["while_awaiting"] = while_awaiting
     deploy_path = tmp_path / "vehicle.yaml"
     deploy_path.write_text(yaml.safe_dump(deploy, sort_keys=False))
     acted: dict[str, str] = {}
@@ -158,3 +161,10 @@ def test_a_veto_mid_approach_returns_the_vehicle_and_keeps_the_queue(tmp_path):
     assert {e["object_id"] for e in rows.values()} == {"box", "drum"}
     flown = [json.loads(x) for x in (tmp_path / "out" / "flown.jsonl").read_text().splitlines()]
     assert [r["fly"]["kind"] for r in flown if r["fly"]["trigger_id"] == vetoed[0]][-1] == "resume_survey"
+    holds = [r for r in flown if r["fly"]["kind"] == "hold"]
+    if while_awaiting == "survey":
+        assert not holds
+    else:  # the first trigger's wait was a hold at survey altitude, before its approach
+        assert holds and holds[0]["fly"]["trigger_id"] == vetoed[0] and holds[0]["fly"]["altitude_m"] == 3.0
+        goto = next(r for r in flown if r["fly"]["kind"] == "goto" and r["fly"]["trigger_id"] == vetoed[0])
+        assert goto["t_s"] > holds[0]["t_s"]

@@ -201,3 +201,27 @@ def test_resume_ahead_of_a_vehicle_on_its_line_needs_no_loop():
     # the join is half a turn radius ahead: the path there barely turns
     assert leg.survey_s0_m == pytest.approx(25.0 + 0.5 * g.radius_m, abs=0.3)
     assert sum(s.length_m / s.radius_m for s in leg.segments[:3] if s.kind == "arc") < 0.5
+
+
+def test_a_hold_circles_where_it_was_commanded_and_the_survey_resumes_where_it_was_left():
+    """hold: circles of the turn radius (1 m/s at 12°/s: R = 4.77 m) to starboard from the pose it was
+    commanded at, at the commanded altitude, turning no faster than the vehicle can; resume_survey then
+    takes the line up where the hold left it."""
+    traj = _trajectory(yaw_amplitude_deg=0.0, heave_amplitude_m=0.0)
+    g = Guidance(traj, rejoin="left")
+    R = 1.0 / math.radians(12.0)
+    leg = g.fly(20.0, FlyCommand("hold", (20.0, 0.0), 3.0))
+    assert leg is not None and leg.kind == "hold" and g.survey_left_s == pytest.approx(20.0)
+    t = np.linspace(20.0, 80.0, 601)
+    st = traj.state(t)
+    centre = np.array([20.0, R])  # heading north, circling to starboard (east)
+    assert np.allclose(np.hypot(*(st.position_ned[:, :2] - centre).T), R, atol=1e-6)
+    assert np.abs(np.rad2deg(st.euler_rates[:, 2])).max() <= 12.0 + 1e-6
+    period = 2 * math.pi * R  # s at 1 m/s: back where it began
+    assert np.allclose(traj.state(np.array([20.0 + period])).position_ned[0, :2], [20.0, 0.0], atol=1e-6)
+    assert traj.state(np.array([20.0 + 1.0 / 0.3 + 1.0])).altitude_m[0] == pytest.approx(3.0)  # 0.3 m/s dive
+    assert traj.survey_s(50.0) is None  # off the survey while holding
+    back = g.fly(80.0, FlyCommand("resume_survey", None, 4.0))
+    join_t = back.t0_s + back.survey_from_m / 1.0
+    assert np.allclose(traj.state(np.array([join_t])).position_ned[0, :2], [20.0, 0.0], atol=1e-6)
+    assert traj.survey_s(join_t + 5.0) == pytest.approx(25.0)

@@ -366,3 +366,61 @@ def test_a_higher_top_in_the_map_raises_the_commands_and_a_lower_one_never_lower
     assert higher.command == "inspect" and higher.altitude_m == pytest.approx(2.0 + 0.1 + 0.75)
     assert higher.timeout_s == pytest.approx(10 - 1)  # inspect_duration_s less the second gone
     assert m.altitude_raises == 2
+
+
+LOITER = CFG.model_copy(
+    update={"require_acknowledge": True, "while_awaiting": "loiter", "loiter_timeout_s": 100.0}
+)
+
+
+def test_loiter_holds_for_the_operator_then_approaches_and_returns_to_where_it_left():
+    m = ScenarioMachine(LOITER)
+    m.step(0, [5.0, 0.0, 15.0], altitude_m=3.0, survey_line=1, yaw_rad=0.0)
+    out = m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S)
+    assert _t(out) == [("SEARCH", "SEARCH", None, "awaiting_operator")]
+    (hold,) = out.commands
+    assert hold.command == "hold" and hold.trigger_id == "trg-0001" and hold.altitude_m == 3.0
+    np.testing.assert_allclose(hold.waypoint_ned, [5.0, 0.0, 15.0])  # where it is
+    # circling: no second hold, nor one for the same trigger after a step
+    assert m.step(5 * S, [7.0, 3.0, 15.0], altitude_m=3.0, yaw_rad=2.0).commands == []
+    (goto,) = m.operator("acknowledge", "trg-0001", "alice", 10 * S).commands
+    assert goto.command == "goto" and m.state == "APPROACH"
+    m.step(20 * S, [11.5, 0.3, 16.5], altitude_m=1.5, yaw_rad=0.0)  # arrived
+    out = m.step(31 * S, [12.0, 0.3, 16.5], altitude_m=1.5, yaw_rad=0.0)  # inspected (10 s)
+    (resume,) = out.commands
+    assert resume.command == "resume_survey" and resume.survey_line == 1
+    np.testing.assert_allclose(resume.waypoint_ned, [5.0, 0.0, 15.0])  # where the hold began, not (7, 3)
+    # back on the line ahead of that point, heading along it: the heading of the survey, not the circle's
+    assert _t(m.step(50 * S, [8.0, 0.2, 15.0], altitude_m=3.0, yaw_rad=0.05))[0][3] == "resumed"
+
+
+def test_loiter_a_veto_of_the_only_waiting_trigger_resumes_the_survey():
+    m = ScenarioMachine(LOITER)
+    m.step(0, [5.0, 0.0, 15.0], altitude_m=3.0, survey_line=2, yaw_rad=0.0)
+    m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S)
+    m.on_trigger(_trigger(2, 30.0, 0.3), 2 * S)  # a second one while holding: no second hold
+    assert m.operator("veto", "trg-0001", "alice", 3 * S).commands == []  # trg-0002 still waits
+    out = m.operator("veto", "trg-0002", "alice", 4 * S)
+    assert _t(out) == [("SEARCH", "SEARCH", None, "veto")]
+    (resume,) = out.commands
+    assert resume.command == "resume_survey" and resume.survey_line == 2
+    np.testing.assert_allclose(resume.waypoint_ned, [5.0, 0.0, 15.0])
+    assert m.status("trg-0001") == m.status("trg-0002") == "vetoed"
+
+
+def test_loiter_gives_up_after_its_timeout_and_the_trigger_stays_queued():
+    m = ScenarioMachine(LOITER)
+    m.step(0, [5.0, 0.0, 15.0], altitude_m=3.0, yaw_rad=0.0)
+    m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S)
+    assert m.step(100 * S, [6.0, 1.0, 15.0], altitude_m=3.0).commands == []  # 99 s of 100
+    out = m.step(101 * S, [6.0, 1.0, 15.0], altitude_m=3.0)
+    assert _t(out) == [("SEARCH", "SEARCH", None, "loiter_timeout")]
+    assert out.commands[0].command == "resume_survey"
+    assert m.step(110 * S, [20.0, 0.0, 15.0], altitude_m=3.0).commands == []  # no new hold for it
+    assert m.status("trg-0001") == "queued" and m.queue == ("trg-0001",)
+    (goto,) = m.operator("acknowledge", "trg-0001", "alice", 120 * S).commands  # served when answered
+    assert goto.command == "goto"
+    # survey while awaiting (the default): no hold at all
+    m = ScenarioMachine(LOITER.model_copy(update={"while_awaiting": "survey"}))
+    m.step(0, [5.0, 0.0, 15.0], altitude_m=3.0)
+    assert m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S).commands == []

@@ -30,7 +30,9 @@ The commands (``schemas.trigger.MissionCommand``):
   it, or (``rejoin: ahead``, the default) beyond the point abreast of the vehicle when that is past it,
   by the least of 0.5, 1, 2 or 3 turn radii that needs no loop, the survey between them left out
   (``survey_skipped_m``);
-* ``hold``: not flown (the vehicle has no hover); counted.
+* ``hold``: loiter where the vehicle is, at the commanded altitude: circles to starboard at the turn
+  radius (a flying vehicle has no hover), until the next command (at most ``HOLD_MAX_S``). A hold from
+  the survey remembers where it left it, as a goto does, for the resume_survey that follows.
 
 The vehicle flies commands in its *true* position: the bridge converts a waypoint from the navigation
 frame, where the trigger gave it, by the navigation error at the time (what a real vehicle steering on its
@@ -52,6 +54,9 @@ from .trajectory import Leg, PathSegment, Trajectory, path_from, path_horizontal
 __all__ = ["FlyCommand", "Guidance", "dubins_path", "goto_path", "path_length"]
 
 TWO_PI = 2.0 * math.pi
+
+
+HOLD_MAX_S = 3600.0  # a hold's circles last this long (s) unless another command comes first
 
 
 def _dir(psi: float) -> np.ndarray:
@@ -237,7 +242,7 @@ class Guidance:
     survey_left_s: float | None = None
     """The survey's arc length where the vehicle left it (None while it is on it or never left)."""
     ignored: int = 0
-    """Commands not flown (hold)."""
+    """Commands not flown (a goto or inspect with no target, an unknown kind)."""
     goto_tolerance_m: float = 0.5
     """A goto target this close to the track ahead is flown over straight on (no loop to hit it exactly:
     the inspection pattern that follows covers the rest)."""
@@ -307,13 +312,17 @@ class Guidance:
         self._now_s = float(t_s)
         pos, psi, _, _ = traj.path_pose(t_s)
         on_survey = traj.survey_s(t_s)
-        if cmd.kind == "hold" or (cmd.kind in ("goto", "inspect") and cmd.target_ne is None):
+        if cmd.kind in ("goto", "inspect") and cmd.target_ne is None:
             self.ignored += 1
             return None
-        if cmd.kind in ("goto", "inspect") and on_survey is not None:
+        if cmd.kind in ("goto", "inspect", "hold") and on_survey is not None:
             self.survey_left_s = on_survey  # where the survey is taken up again
         R = self.radius_m
-        if cmd.kind == "goto":
+        if cmd.kind == "hold":  # loiter here: circles to starboard at the turn radius, for HOLD_MAX_S
+            turns = max(1, math.ceil(HOLD_MAX_S * traj.spec.speed_mps / (2.0 * math.pi * R)))
+            path = [_arc(0.0, pos, psi, 1.0, R, 2.0 * math.pi * turns)]
+            leg = self._altitude_leg(t_s, "hold", path, cmd.altitude_m, survey_s0_m=None)
+        elif cmd.kind == "goto":
             path = goto_path(pos, psi, np.asarray(cmd.target_ne, float), R, tolerance_m=self.goto_tolerance_m)
             leg = self._altitude_leg(t_s, "goto", path, cmd.altitude_m, survey_s0_m=None)
         elif cmd.kind == "inspect":
