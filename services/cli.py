@@ -442,7 +442,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--jobs", type=int, default=1, help="Runs at once (each its own stack and Zenoh port).")
     s.add_argument("--deploy", default=None, help="Deploy YAML (default: the packaged vehicle.yaml).")
-    s.add_argument("--timeout", type=float, default=900.0, help="Give up on one run after this many seconds.")
+    s.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="Give up on one run after this many seconds (default 900; 1800 with --closed-loop).",
+    )
     s.add_argument(
         "--closed-loop",
         action="store_true",

@@ -605,9 +605,16 @@ class EvaluateOptions:
     realism: str | None = None  # comma-separated presets; None: each scenario's own
     jobs: int = 1
     deploy: str | Path | None = None
-    timeout_s: float = 900.0  # of one run
+    timeout_s: float | None = None  # of one run; None: 900 s, or 1800 s with closed_loop
     quiet: bool = False
     closed_loop: bool = False  # the vehicle flies the trigger's commands (flsight demo --closed-loop)
+
+    @property
+    def run_timeout_s(self) -> float:
+        """One run's limit (s): a closed-loop survey flies 10,000 pings, about 11 min on 2 cores."""
+        if self.timeout_s is not None:
+            return float(self.timeout_s)
+        return 1800.0 if self.closed_loop else 900.0
 
 
 @dataclass
@@ -628,7 +635,7 @@ def _say(msg: str, quiet: bool) -> None:
 
 def _demo_command(spec: RunSpec, run_dir: Path, opts: EvaluateOptions) -> list[str]:
     cmd = [sys.executable, "-m", "services.cli", "demo", "--scenario", spec.scenario_arg]
-    cmd += ["--seed", str(spec.seed), "--out", str(run_dir), "--timeout", str(opts.timeout_s)]
+    cmd += ["--seed", str(spec.seed), "--out", str(run_dir), "--timeout", str(opts.run_timeout_s)]
     if spec.realism is not None:
         cmd += ["--realism", spec.realism]
     if opts.deploy is not None:
@@ -665,7 +672,7 @@ def _run_one(
             env=env,
             start_new_session=True,
         )
-        deadline = started + opts.timeout_s + 120.0  # the demo's own timeout, its start and its scoring
+        deadline = started + opts.run_timeout_s + 120.0  # the demo's own timeout, its start and its scoring
         try:
             while rc is None:
                 try:
@@ -705,7 +712,7 @@ def _run_one(
         row.update(flat)
     row["error"] = _failure(summary, rc, _log_tail(log)) if not row["completed"] else ""
     if timed_out and not row["completed"]:
-        row["error"] = f"timed out after {opts.timeout_s + 120.0:.0f} s; " + row["error"]
+        row["error"] = f"timed out after {opts.run_timeout_s + 120.0:.0f} s; " + row["error"]
     elif stop is not None and stop.is_set() and not row["completed"]:
         row["error"] = "interrupted; " + row["error"]
     if summary is not None and not row["error"] and rc != 0:

@@ -189,3 +189,24 @@ def test_report_has_the_navigation_consistency_of_the_runs_per_ping_nees(tmp_pat
     assert "over 3 runs" in line and "[0.412, 4.816]" in line  # seed 9 did not complete: not counted
     assert "at 66.7 % of the 3 pings valid in every run (below 0.0 %, above 33.3 %; mean 8.000" in line
     assert "Navigation consistency" not in render_evaluation_report(ROWS)  # no folder: no runs' NEES
+
+
+def test_closed_loop_runs_fly_the_commands_and_get_the_longer_limit(tmp_path):
+    from services.evaluate import EvaluateOptions, RunSpec, _demo_command
+
+    spec = RunSpec("survey", "survey", "realistic", "realistic", 3)
+    plain, closed = EvaluateOptions(out=tmp_path), EvaluateOptions(out=tmp_path, closed_loop=True)
+    assert "--closed-loop" not in _demo_command(spec, tmp_path, plain)
+    cmd = _demo_command(spec, tmp_path, closed)
+    assert cmd[-1] == "--closed-loop" and cmd[cmd.index("--timeout") + 1] == "1800.0"
+    assert plain.run_timeout_s == 900.0
+    assert EvaluateOptions(out=tmp_path, closed_loop=True, timeout_s=60).run_timeout_s == 60.0
+    # the closed loop's figures are aggregated like any other (worse: fewer inspected, more false)
+    rows = [
+        {"seed": s, "completed": True, "inspection.floors.objects_inspected": n,
+         "inspection.false_inspections": f}
+        for s, n, f in ((1, 3, 5), (2, 6, 0))
+    ]  # fmt: skip
+    stats = {s.key: s for s in aggregate(rows)}
+    assert stats["inspection.floors.objects_inspected"].worst == 3
+    assert stats["inspection.false_inspections"].worst_seed == 1
