@@ -225,3 +225,20 @@ def test_a_hold_circles_where_it_was_commanded_and_the_survey_resumes_where_it_w
     join_t = back.t0_s + back.survey_from_m / 1.0
     assert np.allclose(traj.state(np.array([join_t])).position_ned[0, :2], [20.0, 0.0], atol=1e-6)
     assert traj.survey_s(join_t + 5.0) == pytest.approx(25.0)
+
+
+def test_a_command_on_the_way_back_keeps_where_the_survey_is_to_be_taken_up():
+    """A goto that comes while a resume_survey is still flying back (not yet on the line) leaves the
+    survey where that resume was going to rejoin it: the next resume goes there, not to the survey's
+    start (issue 19's note: a closed-loop survey went back 25 m to where it had begun)."""
+    traj = _trajectory(yaw_amplitude_deg=0.0)
+    g = Guidance(traj, rejoin="left")
+    g.fly(20.0, FlyCommand("goto", (30.0, 10.0), 2.0))
+    first = g.fly(40.0, FlyCommand("resume_survey", None, 4.0))
+    assert traj.survey_s(41.0) is None  # still on its way back at 41 s
+    g.fly(41.0, FlyCommand("goto", (35.0, -8.0), 2.0))
+    assert g.survey_left_s == pytest.approx(20.0) == pytest.approx(first.survey_s0_m)
+    again = g.fly(60.0, FlyCommand("resume_survey", None, 4.0))
+    assert again.survey_s0_m == pytest.approx(20.0)
+    join_t = again.t0_s + again.survey_from_m / 1.0
+    assert np.allclose(traj.state(np.array([join_t])).position_ned[0, :2], [20.0, 0.0], atol=1e-6)

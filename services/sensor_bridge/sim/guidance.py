@@ -252,6 +252,9 @@ class Guidance:
     it left: what a mission planner does) or ``left`` (exactly where it left)."""
     survey_skipped_m: float = 0.0
     """Survey path left out by rejoining ahead (m)."""
+    rejoin_s: float | None = None
+    """The survey arc length the last resume_survey heads for: a command that comes before the vehicle
+    is back on the survey leaves it there, not where it never was."""
     _now_s: float = 0.0
 
     def join_point(self, pos: np.ndarray, s_left: float) -> float:
@@ -315,8 +318,11 @@ class Guidance:
         if cmd.kind in ("goto", "inspect") and cmd.target_ne is None:
             self.ignored += 1
             return None
-        if cmd.kind in ("goto", "inspect", "hold") and on_survey is not None:
-            self.survey_left_s = on_survey  # where the survey is taken up again
+        if cmd.kind in ("goto", "inspect", "hold"):  # where the survey is taken up again:
+            if on_survey is not None:  # where it is left now
+                self.survey_left_s = on_survey
+            elif self.survey_left_s is None and self.rejoin_s is not None:
+                self.survey_left_s = self.rejoin_s  # on the way back to it: where it was going to rejoin
         R = self.radius_m
         if cmd.kind == "hold":  # loiter here: circles to starboard at the turn radius, for HOLD_MAX_S
             turns = max(1, math.ceil(HOLD_MAX_S * traj.spec.speed_mps / (2.0 * math.pi * R)))
@@ -349,6 +355,7 @@ class Guidance:
             leg = self._altitude_leg(t_s, "resume", path, alt, survey_from_m=join, survey_s0_m=s_join)
             self.survey_skipped_m += s_join - s_left
             self.survey_left_s = None
+            self.rejoin_s = s_join
         else:
             self.ignored += 1
             return None
