@@ -14,9 +14,11 @@ reason) and the mission commands the vehicle controller needs, the values of
 ``schemas.trigger.TriggerState`` and ``schemas.trigger.MissionCommand``:
 
 * entering APPROACH: ``goto`` a waypoint over the object at ``inspection_altitude_m`` (higher over a
-  tall object: ``inspection_clearance_m`` above its top at height + 2σ), with
-  ``approach_timeout_s``; again (same trigger, no transition) when a revision moves the object by more
-  than ``waypoint_update_m``;
+  tall object: ``inspection_clearance_m`` above the highest top known within
+  ``clearance_area_margin_m`` of it, the object's own, other triggers' and the map's, each at
+  height + 2σ), with ``approach_timeout_s``; again (same trigger, no transition) when a revision moves
+  the object by more than ``waypoint_update_m``, or when that altitude must rise (checked every
+  ``altitude_check_s`` and on each revision, in APPROACH and INSPECT alike; it never comes down);
 * entering INSPECT (the vehicle within ``arrival_radius_m`` of the waypoint, horizontally): ``inspect``
   over it (its extent and height with it). ``inspect_until: coverage`` (default): the camera
   (:mod:`services.common.camera`), placed by each navigation state with its heading and altitude from
@@ -36,7 +38,10 @@ reason) and the mission commands the vehicle controller needs, the values of
 
 Triggers that arrive while the machine is busy wait in a FIFO queue; the next one starts when the
 machine is back in SEARCH. With ``require_acknowledge`` a trigger waits until an operator acknowledges
-it. An operator (an identity in ``operators``) may acknowledge or veto a trigger (a veto of the active
+it; meanwhile the vehicle keeps its survey, or with ``while_awaiting: loiter`` holds where it is
+(``hold``, SEARCH → SEARCH ``awaiting_operator``) until an acknowledgement, a veto of the last waiting
+trigger (``resume_survey``, reason ``veto``) or ``loiter_timeout_s`` (``loiter_timeout``). An operator
+(an identity in ``operators``) may acknowledge or veto a trigger (a veto of the active
 trigger aborts it to RETURN, of a queued one removes it; a vetoed trigger is never served) and abort the
 active inspection (the queue goes on). Commands from anyone else raise
 :class:`UnauthorisedOperatorError` and are counted in ``rejected_commands``.
@@ -102,8 +107,9 @@ class ScenarioConfig(BaseModel):
     inspection_clearance_m: float = Field(
         1.0,
         gt=0,
-        description="Over a tall object the inspection flies at least this far above its top, taken at the "
-        "trigger's height + 2σ (m): the altitude is max(inspection_altitude_m, that).",
+        description="Over a tall object the inspection flies at least this far above its top (m), and above "
+        "every top known near it (clearance_area_margin_m), each at its height + 2σ: the altitude is "
+        "max(inspection_altitude_m, that).",
     )
     clearance_area_margin_m: float = Field(
         3.0,
