@@ -126,6 +126,14 @@ class ScenarioConfig(BaseModel):
         "and on each revision; one that must rise by more than 5 cm re-issues the command. It never "
         "comes down within one inspection.",
     )
+    line_settle_s: float = Field(
+        20.0,
+        ge=0,
+        description="A trigger served within this long (s) of the last return's end keeps that return's "
+        "survey point and heading as where the survey was left: the vehicle may still be turning onto "
+        "the line (back within return_radius_m of the point, or timed out), so its own pose is not the "
+        "line's.",
+    )
     survey_altitude_m: float = Field(3.0, gt=0, description="Altitude of the sonar survey to return to (m).")
     approach_timeout_s: float = Field(120.0, gt=0, description="Give up the approach after this long (s).")
     arrival_radius_m: float = Field(
@@ -307,6 +315,7 @@ class ScenarioMachine:
         self._holding_since: int | None = None  # 'loiter': when the hold for waiting triggers began
         self._left: tuple[np.ndarray, float | None] | None = None  # where (and heading) the survey was left
         self._waited: set[str] = set()  # triggers a hold has already waited for
+        self._returned_ns: int | None = None  # when the last return ended (RETURN → SEARCH)
 
     # -- views --------------------------------------------------------------------------------
 
@@ -533,8 +542,13 @@ class ScenarioMachine:
             self._queue.remove(tid)
             self.active_trigger_id = tid
             self._status[tid] = "active"
-            # where the survey is left: here, or where the vehicle left it to loiter
-            self._resume_point, self._resume_heading = self._left or (self._vehicle.copy(), self._yaw)
+            # where the survey is left: here, where the vehicle left it to loiter, or, just after a return,
+            # where that return was going (line_settle_s)
+            here = (self._vehicle.copy(), self._yaw)
+            returned = self._returned_ns
+            if returned is not None and (int(now_ns) - returned) * 1e-9 <= self.config.line_settle_s:
+                here = (self._resume_point.copy(), self._resume_heading)
+            self._resume_point, self._resume_heading = self._left or here
             self._holding_since, self._left = None, None
             self._commanded_altitude = math.nan
             self._altitude_checked_ns = int(now_ns)
@@ -611,6 +625,7 @@ class ScenarioMachine:
 
     def _to_search(self, now_ns: int, reason: str) -> ScenarioOutput:
         out = ScenarioOutput()
+        self._returned_ns = int(now_ns)
         out.transitions.append(self._enter(now_ns, "SEARCH", reason))
         self.active_trigger_id = None
         out.extend(self._dispatch(now_ns))

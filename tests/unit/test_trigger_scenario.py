@@ -424,3 +424,23 @@ def test_loiter_gives_up_after_its_timeout_and_the_trigger_stays_queued():
     m = ScenarioMachine(LOITER.model_copy(update={"while_awaiting": "survey"}))
     m.step(0, [5.0, 0.0, 15.0], altitude_m=3.0)
     assert m.on_trigger(_trigger(1, 12.0, 0.3), 1 * S).commands == []
+
+
+def test_a_trigger_served_just_after_a_return_keeps_that_returns_line():
+    """The second trigger is served the moment the first's return ends, the vehicle within 2 m of the
+    survey point but still turning (heading 1.2 rad off the line's): its own return is judged against the
+    survey point and heading the first one returned to, not that turning pose; a trigger served later
+    (line_settle_s, 20 s) takes the vehicle's pose again."""
+    m = ScenarioMachine(CFG)
+    m.step(0, [0.0, 0.0, 15.0], altitude_m=3.0, yaw_rad=0.0)
+    m.on_trigger(_trigger(1, 12.0, 6.0), 1 * S)
+    m.on_trigger(_trigger(2, 30.0, 6.0), 1 * S)  # queued behind the first
+    m.step(10 * S, [11.5, 6.0, 16.5], altitude_m=1.5, yaw_rad=0.5)  # arrived
+    m.step(21 * S, [12.0, 6.0, 16.5], altitude_m=1.5, yaw_rad=0.5)  # inspected: RETURN
+    out = m.step(40 * S, [1.5, 0.8, 15.0], altitude_m=3.0, yaw_rad=1.2)  # within 2 m, turning
+    assert [t[3] for t in _t(out)] == ["resumed", "trigger"] and out.commands[0].trigger_id == "trg-0002"
+    m.step(50 * S, [29.5, 6.0, 16.5], altitude_m=1.5, yaw_rad=0.0)  # arrived
+    (resume,) = m.step(61 * S, [30.0, 6.0, 16.5], altitude_m=1.5, yaw_rad=0.0).commands
+    np.testing.assert_allclose(resume.waypoint_ned, [0.0, 0.0, 15.0])  # the line's point, not (1.5, 0.8)
+    # back on the line 10 m ahead of it, heading along it (0 rad): resumed, as the line's heading says
+    assert _t(m.step(80 * S, [10.0, 0.3, 15.0], altitude_m=3.0, yaw_rad=0.05))[0][3] == "resumed"
