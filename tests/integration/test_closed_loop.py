@@ -177,5 +177,7 @@ def test_a_veto_mid_approach_returns_the_vehicle_and_keeps_the_queue(tmp_path, w
         assert not holds
     else:  # the first trigger's wait was a hold at survey altitude, before its approach
         assert holds and holds[0]["fly"]["trigger_id"] == vetoed[0] and holds[0]["fly"]["altitude_m"] == 3.0
-        goto = next(r for r in flown if r["fly"]["kind"] == "goto" and r["fly"]["trigger_id"] == vetoed[0])
-        assert goto["t_s"] > holds[0]["t_s"]
+        # flown in that order (an acknowledgement within the 2 s command delay makes both due at one event)
+        fly = [r["fly"] for r in flown]
+        k_goto = next(k for k, f in enumerate(fly) if f["kind"] == "goto" and f["trigger_id"] == vetoed[0])
+        assert k_goto > flown.index(holds[0]) and flown[k_goto]["t_s"] >= holds[0]["t_s"]
