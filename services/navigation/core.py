@@ -530,6 +530,14 @@ class NavigatorConfig(BaseModel):
         "of its covariance (Mahalanobis distance, the chain's position covariance plus the fix's) is "
         "rejected as an outlier (counted). 5 σ: a true fix is rejected with probability 4e-6 (χ², 2 dof).",
     )
+    fix_before_chain_s: float = Field(
+        1.0,
+        ge=0,
+        description="A fix stamped at most this long before the dead-reckoning chain began (s) is taken "
+        "at the chain's first node, moved there by the velocity at that node: the streams are separate "
+        "keys, so a fix stamped before the first velocity sample may arrive after it. Older, or before "
+        "a chain that history_s trimmed, it is refused (behind_chain).",
+    )
     fix_reanchor_after: int = Field(
         5,
         ge=1,
@@ -1014,6 +1022,7 @@ class Navigator:
         self._alt_dir = tuple((u / norm).tolist())
         self._alt_lever = tuple(float(x) for x in cfg.altimeter_lever_arm_m)
         self._nodes: list[_Node] = []
+        self._chain_start_ns: int | None = None  # the first node's stamp of the chain now running
         self._node_t: list[int] = []
         self._filter: VelocityFilter | None = None
         self._src = SourceErrorModel(
@@ -1618,7 +1627,9 @@ class Navigator:
         if chain:
             resynced = self._confirmed_resync(t, resynced)
             lagged = not resynced and t < self._nodes[-1].t
-            if lagged and t < self._nodes[0].t:
+            first = self._nodes[0].t
+            early_s = (first - t) * 1e-9 if lagged and t < first else 0.0
+            if early_s and not (first == self._chain_start_ns and early_s <= cfg.fix_before_chain_s):
                 raise self._reject(
                     "position", "behind_chain", "stamp_ns", t,
                     f"before the dead-reckoning chain's oldest node kept ({self._nodes[0].t}, history_s)",
@@ -1640,8 +1651,11 @@ class Navigator:
             # a fix stamped before the chain's newest node (a recording's fix is as old as its GPS age):
             # moved along the dead reckoning since, to the newest node, its noise grown by what the dead
             # reckoning adds in between (the growth of the chain's covariance, P(newest) - P(fix))
-            s_f, s_n = self.state_at(t), self.state_at(self._nodes[-1].t)
-            p_at = s_f.position_ned[:2]
+            # (a fix from before the chain's start, fix_before_chain_s: taken at its first node, moved there
+            # by the velocity at that node)
+            s_f = self.state_at(t if not early_s else self._nodes[0].t)
+            s_n = self.state_at(self._nodes[-1].t)
+            p_at = s_f.position_ned[:2] - np.asarray(self._nodes[0].v_out[:2], float) * early_s
             lag_d = s_n.position_ned[:2] - p_at
             grow = s_n.position_cov[:2, :2] - s_f.position_cov[:2, :2]
             w, V = np.linalg.eigh(0.5 * (grow + grow.T))
@@ -2199,6 +2213,8 @@ class Navigator:
         )
 
     def _append_node(self, node: _Node) -> None:
+        if not self._nodes:
+            self._chain_start_ns = node.t
         self._nodes.append(node)
         self._node_t.append(node.t)
 

@@ -475,3 +475,24 @@ def test_a_fix_keeps_the_correlation_of_the_position_with_the_heading_bias_it_co
     for t, expected in checks.items():
         got = states[t].position_cov[0:2, 0:2]
         np.testing.assert_allclose(got, expected, rtol=2e-3, atol=1e-6, err_msg=f"at {t} s")
+
+
+def test_a_fix_stamped_just_before_the_chain_began_is_taken_at_its_first_node():
+    """Separate keys: the surface fix stamped at 0 s can arrive after the first velocity (4 ms), which
+    began the chain. Within fix_before_chain_s (1 s) of the chain's start it is taken there, moved by the
+    velocity at that node (a CI run refused it as behind_chain); 2 s before the start it is refused."""
+    nav = Navigator(NavigatorConfig())
+    _attitude(nav, 5.0)
+    for k in range(30):  # 1 m/s north from 4 ms on
+        nav.add_ground_velocity(T0 + 4_000_000 + k * 100_000_000, [1.0, 0.0, 0.0])
+    assert _fix(nav, 0, 0.0, 0.0, 0.5) == "origin"
+    # the origin goes under the chain (its start stays at 0), the fix 4 mm behind it (4 ms at 1 m/s)
+    np.testing.assert_allclose(nav.state_at(T0 + 4_000_000).position_ned[:2], [0.0, 0.0], atol=1e-9)
+    np.testing.assert_allclose(_in_frame(nav, 0.0, 0.0), [-0.004, 0.0], atol=1e-6)
+    late = Navigator(NavigatorConfig())
+    _attitude(late, 5.0)
+    for k in range(30):
+        late.add_ground_velocity(T0 + 2 * S + k * 100_000_000, [1.0, 0.0, 0.0])
+    with pytest.raises(NavInputError) as e:
+        _fix(late, 0, 0.0, 0.0, 0.5)
+    assert (e.value.stream, e.value.reason) == ("position", "behind_chain")
